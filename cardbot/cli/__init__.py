@@ -1,0 +1,1 @@
+"""The Typer command-line interface. Modules here parse, call and render; the work lives elsewhere."""

@@ -1,0 +1,58 @@
+"""The `cardbot` command: the root callback and the registration of every command group."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from .. import __version__
+from ..config import load_settings
+from .common import CardbotGroup, out
+
+app = typer.Typer(
+    cls=CardbotGroup,
+    help="cardbot: tell a robot arm what to do with the playing cards on the table.",
+    add_completion=False,
+    pretty_exceptions_enable=False,
+    invoke_without_command=True,
+    context_settings={"help_option_names": ["-h", "--help"]},
+)
+
+
+def _version(value: bool) -> None:
+    if value:
+        out.print(f"cardbot {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def root(
+    ctx: typer.Context,
+    config: Annotated[
+        Optional[Path],
+        typer.Option("--config", help="Settings file (TOML); default: cardbot.toml in the data directory.",
+                     envvar="CARDBOT_CONFIG", show_envvar=True),
+    ] = None,
+    verbose: Annotated[bool, typer.Option("--verbose", "-v", help="Say more about what happens.")] = False,
+    version: Annotated[
+        bool, typer.Option("--version", callback=_version, is_eager=True, help="Print the version and exit.")
+    ] = False,
+) -> None:
+    settings = load_settings(config)
+    if verbose:
+        settings = settings.with_flags(verbose=True)
+    ctx.obj = settings
+    if ctx.invoked_subcommand is None:
+        out.print(ctx.get_help())
+
+
+from . import config_cmd, detect  # noqa: E402  (commands register themselves on `app`)
+
+config_cmd.register(app)
+detect.register(app)
+
+
+def main() -> None:
+    app()

@@ -1,0 +1,92 @@
+"""`cardbot detect`: what the camera sees, card by card."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+from rich.table import Table
+
+from .common import err, out, settings_of
+
+CameraOpt = Annotated[
+    Optional[str],
+    typer.Option("--camera", "-c", help="Device index (0), image, video, URL, folder of images, or sim[:SEED].",
+                 show_default=False),
+]
+
+
+def detections_table(detections, calibrated: bool, title: str) -> Table:
+    table = Table(title=title)
+    for name in ("#", "card", "centre px", *(["centre mm"] if calibrated else []), "angle°", "conf", "flags"):
+        table.add_column(name, justify="right" if name not in ("card", "flags") else "left")
+    for i, det in enumerate(detections, 1):
+        style = "red" if det.card == "unknown" or "cut" in det.flags else ("yellow" if det.flags else "")
+        row = [str(i), det.card, f"{det.center_px[0]:.1f}, {det.center_px[1]:.1f}"]
+        if calibrated:
+            row.append("-" if det.center_mm is None else f"{det.center_mm[0]:.1f}, {det.center_mm[1]:.1f}")
+        row += [f"{det.angle_deg:.1f}", f"{det.confidence:.2f}", ", ".join(det.flags)]
+        table.add_row(*row, style=style)
+    return table
+
+
+def register(app: typer.Typer) -> None:
+    @app.command("detect")
+    def detect(
+        ctx: typer.Context,
+        camera: CameraOpt = None,
+        as_json: Annotated[bool, typer.Option("--json", help="Print a JSON list for scripts.")] = False,
+        overlay: Annotated[Optional[Path], typer.Option("--overlay", help="Write the frame with outlines and labels to this PNG/JPEG.")] = None,
+        watch: Annotated[bool, typer.Option("--watch", help="Keep detecting from a live source until Ctrl-C.")] = False,
+    ) -> None:
+        """Find and identify every card the camera sees."""
+        from ..camera import EndOfStream, open_source
+        from ..overlay import draw_detections, write_image
+        from ..perception import Perception
+
+        settings = settings_of(ctx).with_flags(camera=camera)
+        with open_source(settings.camera, settings.frame_width_px, settings.frame_height_px) as source:
+            perception = Perception.for_source(source, settings)
+            if perception.calibration_note:
+                err.print(perception.calibration_note)
+            if not watch:
+                frame = source.read()
+                detections = perception.detect(frame)
+                _show(detections, perception.calibrated, frame, as_json)
+                if overlay is not None:
+                    write_image(overlay, draw_detections(frame.image_bgr, detections))
+                    err.print(f"overlay written to {overlay}")
+                return
+            from rich.live import Live
+
+            with Live(console=out, auto_refresh=False) as live:
+                try:
+                    while True:
+                        try:
+                            frame = source.read()
+                        except EndOfStream as e:
+                            err.print(str(e))
+                            return
+                        start = time.perf_counter()
+                        detections = perception.detect(frame)
+                        ms = (time.perf_counter() - start) * 1000
+                        if as_json:
+                            print(json.dumps([d.to_json() for d in detections]), flush=True)
+                        else:
+                            title = f"frame {frame.index} from {source.spec}: {len(detections)} cards ({ms:.0f} ms)"
+                            live.update(detections_table(detections, perception.calibrated, title), refresh=True)
+                        if overlay is not None:
+                            write_image(overlay, draw_detections(frame.image_bgr, detections))
+                except KeyboardInterrupt:
+                    err.print("stopped")
+
+
+def _show(detections, calibrated: bool, frame, as_json: bool) -> None:
+    if as_json:
+        print(json.dumps([d.to_json() for d in detections]), flush=True)
+        return
+    w, h = frame.size_px
+    out.print(detections_table(detections, calibrated, f"{len(detections)} cards seen in {frame.source} ({w}x{h})"))
