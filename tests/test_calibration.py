@@ -11,7 +11,7 @@ from cardbot.sim.camera_model import random_camera
 
 def _world(seed=0, base_angle_deg=90.0):
     """A tilted simulated camera over the table and an arm whose base sits below the task area."""
-    camera = random_camera(seed, max_tilt_deg=25.0).sharp() if hasattr(random_camera(seed), "sharp") else random_camera(seed)
+    camera = random_camera(seed, max_tilt_deg=25.0)
     t = np.radians(base_angle_deg)
     rot = np.array([[np.cos(t), -np.sin(t)], [np.sin(t), np.cos(t)]])
     base_mm = np.array([0.0, -260.0])
