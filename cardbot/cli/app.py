@@ -48,10 +48,11 @@ def root(
         out.print(ctx.get_help())
 
 
-from . import config_cmd, detect  # noqa: E402  (commands register themselves on `app`)
+from . import arm_cmd, config_cmd, detect  # noqa: E402  (commands register themselves on `app`)
 
 config_cmd.register(app)
 detect.register(app)
+arm_cmd.register(app)
 
 
 def main() -> None:
