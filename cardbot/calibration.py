@@ -5,6 +5,10 @@ the cup, and the cup's arm position); `compute_calibration` turns them into
 image -> table (a homography) and table -> arm (a rigid 2-D transform), with the residual of
 every point in mm. The table frame is defined here: origin at the centre of the sampled task
 area, x along the image's rightward direction, y along the image's upward direction.
+
+With camera intrinsics (cardbot.intrinsics, from the chessboard step) every pixel is undistorted
+before the homography, so `image_to_table` maps undistorted px; the samples keep raw px.
+`resolve_calibration` picks the calibration every other command uses.
 """
 
 from __future__ import annotations
@@ -18,9 +22,12 @@ import numpy as np
 
 from .errors import CardbotError
 from .geometry import Rigid2D, apply_homography, as_points, fit_homography
-from .paths import data_dir
+from .intrinsics import INTRINSICS_SUFFIX, Intrinsics
+from .paths import data_dir, shipped_calibration_dir
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2 added intrinsics and the card pitch; version 1 files still load
+DEFAULT_MAX_RMS_MM = 2.0  # refuse to save a calibration worse than this
+VIRTUAL_TABLETOP = "virtual-tabletop"  # the shipped calibration of the default virtual camera
 
 
 class CalibrationError(CardbotError):
@@ -31,7 +38,7 @@ class CalibrationError(CardbotError):
 
 @dataclass(frozen=True)
 class Sample:
-    center_px: tuple[float, float]  # detected centre of the card placed under the cup, image px
+    center_px: tuple[float, float]  # detected centre of the card placed under the cup, raw image px
     arm_mm: tuple[float, float, float]  # the cup's position over the card, arm frame
 
 
@@ -50,17 +57,28 @@ class Calibration:
     rms_mm: float
     task_area_mm: tuple[tuple[float, float], ...]  # polygon, table frame
     excluded: tuple[int, ...] = ()  # samples left out of the fit as outliers
+    intrinsics: Intrinsics | None = None  # lens model; None = pixels are used as they are
     path: Path | None = field(default=None, compare=False)
 
     @property
     def pitch_mm(self) -> tuple[float, float]:
         return (self.card_size_mm[0] + self.card_gap_mm, self.card_size_mm[1] + self.card_gap_mm)
 
+    def undistort_px(self, points_px) -> np.ndarray:
+        pts = as_points(points_px)
+        return pts if self.intrinsics is None else self.intrinsics.undistort_px(pts)
+
     def px_to_table(self, points_px) -> np.ndarray:
-        return apply_homography(self.image_to_table, points_px)
+        """(N, 2) raw image px -> (N, 2) table mm."""
+        return apply_homography(self.image_to_table, self.undistort_px(points_px))
 
     def table_to_px(self, points_mm) -> np.ndarray:
-        return apply_homography(np.linalg.inv(self.image_to_table), points_mm)
+        """(N, 2) table mm -> (N, 2) raw image px."""
+        und = apply_homography(np.linalg.inv(self.image_to_table), points_mm)
+        return und if self.intrinsics is None else self.intrinsics.distort_px(und)
+
+    def px_to_arm_mm(self, points_px) -> np.ndarray:
+        return self.table_to_arm.apply(self.px_to_table(points_px))
 
     def table_to_arm_mm(self, points_mm) -> np.ndarray:
         return self.table_to_arm.apply(points_mm)
@@ -77,14 +95,26 @@ class Calibration:
             "table_z_mm": self.table_z_mm, "card_size_mm": list(self.card_size_mm), "card_gap_mm": self.card_gap_mm,
             "residuals_mm": list(self.residuals_mm), "rms_mm": self.rms_mm,
             "task_area_mm": [list(p) for p in self.task_area_mm], "excluded": list(self.excluded),
+            "card_pitch_mm": list(self.pitch_mm),
+            "intrinsics": None if self.intrinsics is None else self.intrinsics.to_json(),
         }
+
+    def summary(self) -> str:
+        lens = "with lens correction" if self.intrinsics is not None else "no lens correction"
+        return f"{self.name} ({self.created}, camera {self.camera}, RMS {self.rms_mm:.2f} mm, {lens})"
 
 
 def compute_calibration(samples: list[Sample], *, name: str, camera: str, frame_size_px: tuple[int, int],
                         table_z_mm: float, card_size_mm=(63.0, 88.0), card_gap_mm: float = 10.0,
-                        outlier_mm: float = 3.0, margin_mm: float = 20.0) -> Calibration:
+                        outlier_mm: float = 3.0, margin_mm: float = 20.0,
+                        intrinsics: Intrinsics | None = None) -> Calibration:
     """Fit the transforms; with >= 5 samples, a single point far off the others' fit is left out."""
     px = as_points([s.center_px for s in samples])
+    if intrinsics is not None:
+        if tuple(intrinsics.frame_size_px) != (int(frame_size_px[0]), int(frame_size_px[1])):
+            raise CalibrationError(f"the intrinsics are for {intrinsics.frame_size_px} frames but the samples are "
+                                   f"{tuple(frame_size_px)}; calibrate the camera at this frame size")
+        px = intrinsics.undistort_px(px)
     arm = as_points([s.arm_mm[:2] for s in samples])
     keep = np.arange(len(samples))
     if len(samples) >= 5:
@@ -126,7 +156,19 @@ def compute_calibration(samples: list[Sample], *, name: str, camera: str, frame_
         card_gap_mm=float(card_gap_mm), residuals_mm=tuple(float(r) for r in residuals), rms_mm=rms,
         task_area_mm=tuple((float(x), float(y)) for x, y in area),
         excluded=tuple(int(i) for i in sorted(set(range(len(samples))) - set(keep.tolist()))),
+        intrinsics=intrinsics,
     )
+
+
+def check_rms(cal: Calibration, max_rms_mm: float = DEFAULT_MAX_RMS_MM) -> Calibration:
+    """The calibration, or CalibrationError when its RMS residual exceeds the limit (not to be saved)."""
+    if not cal.rms_mm <= max_rms_mm:
+        worst = int(np.argmax(cal.residuals_mm))
+        raise CalibrationError(
+            f"not saved: the RMS residual {cal.rms_mm:.2f} mm exceeds the limit {max_rms_mm:.2f} mm "
+            f"(worst: point {worst + 1}, {cal.residuals_mm[worst]:.1f} mm); redo the points that are off "
+            "(card centred under the cup, table clear), or raise --max-rms if you accept it")
+    return cal
 
 
 def _fit_rms_mm(px: np.ndarray, arm: np.ndarray) -> float:
@@ -153,8 +195,9 @@ def load_calibration(path: Path) -> Calibration:
         raise CalibrationError(f"calibration file {path} does not exist; run `cardbot calibrate` or pass another")
     try:
         d = json.loads(path.read_text(encoding="utf-8"))
-        if d.get("format") != FORMAT_VERSION:
+        if d.get("format") not in (1, FORMAT_VERSION):
             raise ValueError(f"format {d.get('format')!r}, expected {FORMAT_VERSION}")
+        intr = Intrinsics.from_json(d["intrinsics"]) if d.get("intrinsics") else None
         h = np.asarray(d["image_to_table"], dtype=np.float64)
         rot = np.asarray(d["table_to_arm"]["rotation"], dtype=np.float64)
         trans = np.asarray(d["table_to_arm"]["translation"], dtype=np.float64)
@@ -171,7 +214,7 @@ def load_calibration(path: Path) -> Calibration:
             card_size_mm=(float(d["card_size_mm"][0]), float(d["card_size_mm"][1])),
             card_gap_mm=float(d["card_gap_mm"]), residuals_mm=tuple(float(r) for r in d["residuals_mm"]),
             rms_mm=float(d["rms_mm"]), task_area_mm=tuple((float(x), float(y)) for x, y in d["task_area_mm"]),
-            excluded=tuple(int(i) for i in d.get("excluded", [])), path=path,
+            excluded=tuple(int(i) for i in d.get("excluded", [])), intrinsics=intr, path=path,
         )
     except (ValueError, KeyError, TypeError, IndexError, UnicodeDecodeError) as e:
         what = e.args[0] if isinstance(e, KeyError) else e
@@ -181,5 +224,36 @@ def load_calibration(path: Path) -> Calibration:
 def newest_calibration(folder: Path | None = None) -> Path | None:
     """The most recently created calibration file in the data directory, or None."""
     folder = Path(folder) if folder is not None else calibration_dir()
-    files = sorted(folder.glob("*.json"), key=lambda p: p.stat().st_mtime) if folder.is_dir() else []
+    files = sorted((p for p in folder.glob("*.json") if not p.name.endswith(INTRINSICS_SUFFIX)),
+                   key=lambda p: p.stat().st_mtime) if folder.is_dir() else []
     return files[-1] if files else None
+
+
+def virtual_tabletop_calibration_path() -> Path:
+    return shipped_calibration_dir() / f"{VIRTUAL_TABLETOP}.json"
+
+
+def resolve_calibration(settings, camera_spec: str) -> tuple[Calibration | None, str]:
+    """The calibration a command should use for this camera, and one line to tell the user which.
+
+    Order: the `calibration` setting (a file; an error if it is broken); else, for the virtual
+    tabletop (`sim`, `sim:SEED`), the shipped virtual-tabletop calibration; else the newest file in
+    the data directory's calibration folder; else none (the note says how to make one)."""
+    from .camera import parse_sim_seed
+
+    chosen = str(getattr(settings, "calibration", "") or "")
+    if chosen:
+        cal = load_calibration(Path(chosen).expanduser())
+        return cal, f"calibration: {cal.summary()} (from the calibration setting)"
+    if parse_sim_seed(str(camera_spec)) is not None and virtual_tabletop_calibration_path().is_file():
+        cal = load_calibration(virtual_tabletop_calibration_path())
+        return cal, f"calibration: {cal.summary()} (shipped for the virtual tabletop)"
+    newest = newest_calibration()
+    if newest is None:
+        return None, (f"no calibration: none in {calibration_dir()}; table positions are unknown "
+                      "(run `cardbot calibrate` to make one)")
+    cal = load_calibration(newest)
+    note = f"calibration: {cal.summary()} (the newest in {calibration_dir()})"
+    if cal.camera != str(camera_spec):
+        note += f"; note: it was made with camera {cal.camera!r}, not {camera_spec!r}"
+    return cal, note

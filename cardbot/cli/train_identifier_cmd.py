@@ -1,0 +1,43 @@
+"""`cardbot train identifier`: train the card detector's corner-index classifier on renders."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from ..errors import BadInput
+from .common import err, new_app, out
+
+
+def add_to(train_app: typer.Typer) -> None:
+    """Add the `identifier` command to an existing `cardbot train` sub-app."""
+
+    @train_app.command("identifier")
+    def identifier(
+        out_path: Annotated[Path, typer.Option("--out", help="Where to write the weights (.pt).")] = Path(
+            "weights/card-identifier.pt"),
+        steps: Annotated[int, typer.Option(help="Optimiser steps (batches of 128 crops).")] = 4000,
+        pool: Annotated[int, typer.Option(help="Synthetic crops kept in the training pool.")] = 40_000,
+        styles: Annotated[int, typer.Option(help="Random deck styles to draw training faces from.")] = 28,
+        seed: Annotated[int, typer.Option(help="Seed of the decks, crops and initial weights.")] = 0,
+        threads: Annotated[int, typer.Option(help="Torch threads (other work may share the cores).")] = 1,
+    ) -> None:
+        """Train the rank/suit classifier on synthetic corner crops; checkpoints as it goes."""
+        if steps < 1 or pool < 256 or styles < 1 or threads < 1:
+            raise BadInput("--steps, --styles and --threads must be >= 1 and --pool >= 256")
+        if out_path.suffix != ".pt":
+            raise BadInput(f"--out {out_path} should end in .pt (a torch checkpoint)")
+        from ..vision.train_identifier import TrainConfig, train
+
+        config = TrainConfig(steps=steps, pool=pool, n_styles=styles, seed=seed, threads=threads)
+        metrics = train(out_path, config, log=lambda line: err.print(line, markup=False, highlight=False))
+        out.print(f"wrote {out_path}: validation {metrics}")
+
+
+def register(app: typer.Typer) -> None:
+    """Add a `train` sub-app holding `identifier` (use add_to when `train` already exists)."""
+    train_app = new_app("Train cardbot's networks.")
+    add_to(train_app)
+    app.add_typer(train_app, name="train")

@@ -1,0 +1,20 @@
+"""Training data for the language network: examples made of an instruction, a scene and labels.
+
+`Example` is the one record every corpus loader produces (Blocks here, generated card worlds
+later): positions are in the board frame ([-1, 1], x right, y up), sizes in board units.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from ..model.grid import SceneObject
+
+
+@dataclass(frozen=True)
+class Example:
+    instruction: str  # the sentence as written
+    objects: tuple[SceneObject, ...]  # the scene before the move
+    start_board: tuple[float, float]  # where the moved object is (board units)
+    end_board: tuple[float, float] | None  # where it goes; None for selection-only examples
+    source: str = ""  # where it came from, e.g. "devset.json.gz:3/0/2" (world/group/sentence)

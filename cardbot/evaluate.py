@@ -1,0 +1,78 @@
+"""The paper's metrics (Section V-B) and batched prediction over a set of examples.
+
+MSE: mean squared Euclidean distance (board units^2). TA: share with |dx| < tol and |dy| < tol
+(tol = 0.05). mean_blocks: mean Euclidean distance in block lengths (/ 0.1524), as Bisk et al.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import torch
+
+from .data import Example
+from .language import Vocabulary
+from .model.grid import rasterise
+from .model.lang_unet import LangUNet
+
+TOLERANCE = 0.05  # board units, in x and in y
+BLOCK_LENGTH = 0.1524  # board units
+
+
+@dataclass(frozen=True)
+class PointMetrics:
+    mse: float
+    ta: float  # fraction in [0, 1]
+    mean_blocks: float
+
+    def to_dict(self) -> dict:
+        return {"mse": self.mse, "ta": self.ta, "mean_blocks": self.mean_blocks}
+
+
+def point_metrics(pred: torch.Tensor, gold: torch.Tensor, tol: float = TOLERANCE) -> PointMetrics:
+    """pred, gold (N, 2) board units; N may be 0 (metrics are then NaN)."""
+    if pred.shape != gold.shape or pred.ndim != 2 or pred.shape[-1] != 2:
+        raise ValueError(f"pred {tuple(pred.shape)} and gold {tuple(gold.shape)} must both be (N, 2)")
+    if pred.shape[0] == 0:
+        nan = float("nan")
+        return PointMetrics(nan, nan, nan)
+    d = (pred.double() - gold.double())  # (N, 2)
+    dist2 = (d ** 2).sum(1)  # (N,)
+    ok = (d.abs() < tol).all(1)  # (N,)
+    return PointMetrics(float(dist2.mean()), float(ok.double().mean()), float(dist2.sqrt().mean() / BLOCK_LENGTH))
+
+
+@torch.no_grad()
+def predict_encoded(model: LangUNet, data, batch_size: int = 256) -> tuple[torch.Tensor, torch.Tensor]:
+    """Start and end (N, 2) for an EncodedSet, in order."""
+    from .training.encode import EncodedSet  # noqa: F401  (type only)
+
+    was_training = model.training
+    model.eval()
+    grid = model.config.grid()
+    device = next(model.parameters()).device
+    starts, ends = [], []
+    for i in range(0, len(data), batch_size):
+        b = data.take(torch.arange(i, min(i + batch_size, len(data))))
+        x, s, f = rasterise(grid, b.scene)
+        out = model(b.tokens.to(device), b.token_mask.to(device), x.to(device), s.to(device), f.to(device))
+        starts.append(out.start.cpu())
+        ends.append(out.end.cpu())
+    model.train(was_training)
+    return torch.cat(starts), torch.cat(ends)
+
+
+def evaluate_encoded(model: LangUNet, data) -> dict:
+    start, end = predict_encoded(model, data)
+    has_end = data.has_end
+    return {"n": len(data), "start": point_metrics(start, data.start).to_dict(),
+            "end": point_metrics(end[has_end], data.end[has_end]).to_dict()}
+
+
+def evaluate_examples(model: LangUNet, vocab: Vocabulary, examples: Sequence[Example]) -> tuple[dict, list[str]]:
+    """Metrics dict {"n", "start": {...}, "end": {...}} and the words the vocabulary lacked."""
+    from .training.encode import encode
+
+    data, unknown = encode(examples, vocab, model.config.n_identities)
+    return evaluate_encoded(model, data), unknown

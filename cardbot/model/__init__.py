@@ -1,0 +1,1 @@
+"""Language-network models (Lang-UNet) and the grid they see the scene on."""

@@ -1,0 +1,95 @@
+"""Self-describing checkpoints: the model is rebuilt from the file, never from flags.
+
+A checkpoint is a plain dict of tensors, dicts, lists, strings and numbers, so it loads with
+`torch.load(path, weights_only=True)`:
+  format, version, model_config, vocabulary, grid, frame, data (hashes, selection),
+  dev_metrics, train_config, git_commit, created, state_dict  (+ resume state in "*.last.pt").
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+
+from ..errors import CardbotError
+from ..language import Vocabulary
+from ..paths import PROJECT_ROOT
+from .lang_unet import LangUNet, LangUNetConfig
+
+FORMAT = "cardbot-lang-unet"
+VERSION = 1
+FRAME = "board: x right, y up (the table's axes), [-1, 1], pitch 1/6 unit"
+
+
+class WeightsError(CardbotError):
+    """A weights file is missing, damaged or not a cardbot Lang-UNet checkpoint."""
+
+    exit_code = 2
+
+
+@dataclass(frozen=True)
+class LoadedModel:
+    model: LangUNet  # in eval mode
+    vocab: Vocabulary
+    meta: dict  # everything in the file except the tensors
+
+
+def git_commit() -> str:
+    """The repository's HEAD commit, or "unknown" (no git, no commits yet)."""
+    try:
+        r = subprocess.run(["git", "-C", str(PROJECT_ROOT), "rev-parse", "HEAD"],
+                           capture_output=True, text=True, timeout=5)
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    return r.stdout.strip() if r.returncode == 0 and r.stdout.strip() else "unknown"
+
+
+def make_checkpoint(model: LangUNet, vocab: Vocabulary, **meta) -> dict:
+    c = model.config
+    return {"format": FORMAT, "version": VERSION, "model_config": c.to_dict(),
+            "vocabulary": list(vocab.words), "grid": c.grid().to_dict(), "frame": FRAME,
+            "state_dict": {k: v.detach().cpu().clone() for k, v in model.state_dict().items()}, **meta}
+
+
+def save_checkpoint(ckpt: dict, path: Path) -> None:
+    """Write atomically, so an interrupted save never leaves half a file."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".ckpt.tmp")
+    torch.save(ckpt, tmp)
+    os.replace(tmp, path)
+
+
+def read_checkpoint(path: Path) -> dict:
+    path = Path(path)
+    if not path.is_file():
+        raise WeightsError(f"weights file {path} not found; train one with `cardbot train blocks` or pass --weights")
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # torch raises many kinds (pickle, zip, EOF); all mean "not ours"
+        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise WeightsError(f"{path} is not a loadable weights file ({first[:120]}); retrain or re-download it") from None
+    if not isinstance(ckpt, dict) or ckpt.get("format") != FORMAT:
+        raise WeightsError(f"{path} is not a cardbot Lang-UNet checkpoint (no format '{FORMAT}')")
+    if ckpt.get("version") != VERSION:
+        raise WeightsError(f"{path} has checkpoint version {ckpt.get('version')}; this cardbot reads {VERSION}")
+    return ckpt
+
+
+def load_model(path: Path) -> LoadedModel:
+    ckpt = read_checkpoint(path)
+    try:
+        config = LangUNetConfig.from_dict(ckpt["model_config"])
+        vocab = Vocabulary(tuple(ckpt["vocabulary"]))
+        model = LangUNet(config)
+        model.load_state_dict(ckpt["state_dict"])
+    except (KeyError, TypeError, ValueError, RuntimeError) as e:
+        first = str(e).strip().splitlines()[0]
+        raise WeightsError(f"{path}: checkpoint does not match the model ({first[:120]}); retrain it") from None
+    model.eval()
+    meta = {k: v for k, v in ckpt.items() if k not in ("state_dict", "optimizer", "rng")}
+    return LoadedModel(model, vocab, meta)

@@ -1,0 +1,195 @@
+"""Lang-UNet (paper Section IV, Fig. 3): instruction + rasterised scene -> start and end points.
+
+tokens -> embedding -> 2-layer BiLSTM -> Conv1d -> 4 attention heads (softmax over real tokens)
+head j embedding  e_j = sum_i a_ij * emb_i
+e_1, e_2 -> Linear -> N_o -> correlated with X per pixel -> U1, U2 (which object; which anchor)
+V = [U1; U2; S; e_3 tiled; e_4 tiled] -> U-Net (4 x Conv5x5 stride 2 + ELU down, 4 transposed
+up with skips) -> Conv1x1 -> 2 maps -> spatial softmax -> soft-argmax -> start, end (board).
+
+Differences from the paper are config flags; the paper's version is
+`LangUNetConfig(offset_channels=False, refine="none", full_res_head=False, decode="softargmax")`
+(and TrainConfig(ce_weight=0, lr_schedule="constant") for the paper's loss and optimiser).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields
+from typing import NamedTuple
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+from .grid import Grid
+
+
+@dataclass(frozen=True)
+class LangUNetConfig:
+    vocab_size: int = 1000  # token ids 0 (pad) .. vocab_size-1
+    n_identities: int = 20  # N_o: identity channels in X (20 block numbers)
+    grid_width: int = 13  # grid the scene is rasterised on (see model/grid.py)
+    grid_height: int = 13
+    grid_cell: float = 1.0 / 6.0  # board units per cell
+    embed_dim: int = 64  # D, token embedding size
+    lstm_hidden: int = 64  # per direction
+    lstm_layers: int = 2
+    heads: int = 4  # attention heads: start object, anchor object, two for the relation
+    attn_kernel: int = 3  # width of the Conv1d that scores tokens
+    channels: int = 32  # U-Net width (the paper: 128; 32 keeps an epoch ~20 s on one CPU core)
+    depth: int = 4  # down (and up) steps
+    kernel: int = 5
+    dropout: float = 0.2  # on token embeddings and between LSTM layers
+    # --- differences from the paper (each measured; see weights/README.md) ---
+    offset_channels: bool = True  # add the sub-cell offset (2 channels) to V
+    refine: str = "exact"  # soft-argmax over: "none" cell centres (paper) | "exact" centres
+    #                        moved by each object's sub-cell offset | "learned" predicted offsets
+    full_res_head: bool = True  # a Conv5x5 at full resolution on [up; U1; U2; S; F] before Conv1x1
+    decode: str = "argmax"  # points at inference: "softargmax" (paper) | "argmax": the peak cell's
+    #                         point, which does not average two candidate places (training always
+    #                         uses the soft-argmax, it is differentiable)
+    relation_source: str = "embeddings"  # heads 3, 4 sum token "embeddings" (paper) or BiLSTM
+    #                                      outputs ("lstm": context, e.g. "two" in "two spaces left")
+
+    def grid(self) -> Grid:
+        return Grid(self.grid_width, self.grid_height, self.grid_cell)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "LangUNetConfig":
+        known = {f.name for f in fields(cls)}
+        unknown = set(d) - known
+        if unknown:
+            raise ValueError(f"unknown model config field(s): {', '.join(sorted(unknown))}")
+        return cls(**d)
+
+
+class LangUNetOutput(NamedTuple):
+    start: torch.Tensor  # (B, 2) board units
+    end: torch.Tensor  # (B, 2) board units
+    attention: torch.Tensor  # (B, heads, T), zero on padding
+    heat_start: torch.Tensor  # (B, H, W) spatial softmax of the start map
+    heat_end: torch.Tensor  # (B, H, W)
+    logits: torch.Tensor  # (B, 2, H, W) before the softmax (for an optional cell loss)
+
+
+class InstructionEncoder(nn.Module):
+    """Embedding -> BiLSTM -> Conv1d attention; returns per-head embeddings and attention."""
+
+    def __init__(self, c: LangUNetConfig):
+        super().__init__()
+        self.embed = nn.Embedding(c.vocab_size, c.embed_dim, padding_idx=0)
+        self.drop = nn.Dropout(c.dropout)
+        self.lstm = nn.LSTM(c.embed_dim, c.lstm_hidden, num_layers=c.lstm_layers, batch_first=True,
+                            bidirectional=True, dropout=c.dropout if c.lstm_layers > 1 else 0.0)
+        self.score = nn.Conv1d(2 * c.lstm_hidden, c.heads, c.attn_kernel, padding=c.attn_kernel // 2)
+
+    def forward(self, tokens: torch.Tensor, token_mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        emb = self.drop(self.embed(tokens))  # (B, T, D)
+        lengths = token_mask.sum(1).clamp(min=1).cpu()  # (B,)
+        packed = nn.utils.rnn.pack_padded_sequence(emb, lengths, batch_first=True, enforce_sorted=False)
+        h, _ = self.lstm(packed)
+        h, _ = nn.utils.rnn.pad_packed_sequence(h, batch_first=True, total_length=tokens.shape[1])  # (B, T, 2h)
+        energy = self.score(h.transpose(1, 2))  # (B, heads, T)
+        energy = energy.masked_fill(~token_mask[:, None, :], float("-inf"))
+        attn = torch.softmax(energy, dim=-1)  # (B, heads, T); padding gets exactly 0
+        heads = attn @ emb  # (B, heads, D): weighted sums of token embeddings, as in the paper
+        context = attn @ h  # (B, heads, 2h): the same weights over the BiLSTM outputs
+        return heads, context, attn
+
+
+class UNet(nn.Module):
+    """Stride-2 Conv5x5+ELU down `depth` times, transposed back up with skip concatenation."""
+
+    def __init__(self, c_in: int, c: LangUNetConfig):
+        super().__init__()
+        k, ch, p = c.kernel, c.channels, c.kernel // 2
+        self.down = nn.ModuleList(
+            nn.Conv2d(c_in if i == 0 else ch, ch, k, stride=2, padding=p) for i in range(c.depth))
+        self.up = nn.ModuleList(
+            nn.ConvTranspose2d(ch if i == 0 else 2 * ch, ch, k, stride=2, padding=p) for i in range(c.depth))
+
+    def forward(self, v: torch.Tensor) -> torch.Tensor:
+        sizes, skips, h = [], [], v
+        for conv in self.down:
+            sizes.append(h.shape[-2:])
+            h = F.elu(conv(h))  # (B, C, ceil(H/2), ceil(W/2))
+            skips.append(h)
+        skips.pop()  # the deepest map is h itself
+        for i, conv in enumerate(self.up):
+            h = F.elu(conv(h, output_size=sizes[-1 - i]))  # back to the size before that down step
+            if skips:
+                h = torch.cat([h, skips.pop()], 1)  # (B, 2C, ., .)
+        return h  # (B, C, H, W)
+
+
+class LangUNet(nn.Module):
+    def __init__(self, config: LangUNetConfig):
+        super().__init__()
+        c = self.config = config
+        if c.refine not in ("none", "exact", "learned"):
+            raise ValueError(f"refine must be none, exact or learned, not {c.refine!r}")
+        if c.heads < 4:
+            raise ValueError("Lang-UNet needs at least 4 attention heads")
+        if c.decode not in ("softargmax", "argmax"):
+            raise ValueError(f"decode must be softargmax or argmax, not {c.decode!r}")
+        if c.relation_source not in ("embeddings", "lstm"):
+            raise ValueError(f"relation_source must be embeddings or lstm, not {c.relation_source!r}")
+        self.encoder = InstructionEncoder(c)
+        self.select_start = nn.Linear(c.embed_dim, c.n_identities)  # e_1 -> N_o
+        self.select_anchor = nn.Linear(c.embed_dim, c.n_identities)  # e_2 -> N_o
+        n_offset = 2 if c.offset_channels else 0
+        rel_dim = c.embed_dim if c.relation_source == "embeddings" else 2 * c.lstm_hidden
+        n_rel = (c.heads - 2) * rel_dim  # e_3, e_4 (and any further heads) tiled
+        self.unet = UNet(3 + n_offset + n_rel, c)
+        n_local = 3 + n_offset  # U1, U2, S (, F) skip straight to the head at full resolution
+        self.head_conv = (nn.Conv2d(c.channels + n_local, c.channels, c.kernel, padding=c.kernel // 2)
+                          if c.full_res_head else None)
+        n_out = 2 + (4 if c.refine == "learned" else 0)
+        self.out = nn.Conv2d(c.channels + (0 if c.full_res_head else n_local), n_out, 1)
+        grid = c.grid()
+        cy, cx = torch.meshgrid(grid.centres_y(), grid.centres_x(), indexing="ij")  # (H, W) each
+        self.register_buffer("centres", torch.stack([cx, cy]), persistent=False)  # (2, H, W)
+
+    def forward(self, tokens: torch.Tensor, token_mask: torch.Tensor, x: torch.Tensor,
+                s: torch.Tensor, f: torch.Tensor) -> LangUNetOutput:
+        """tokens (B, T) long, token_mask (B, T) bool, X (B, N_o, H, W), S (B, 1, H, W), F (B, 2, H, W)."""
+        c = self.config
+        b, _, h, w = x.shape
+        heads, context, attn = self.encoder(tokens, token_mask)  # (B, heads, D), (B, heads, 2h), (B, heads, T)
+        sel1 = self.select_start(heads[:, 0])  # (B, N_o)
+        sel2 = self.select_anchor(heads[:, 1])  # (B, N_o)
+        u1 = torch.einsum("bnhw,bn->bhw", x, sel1)[:, None]  # (B, 1, H, W)
+        u2 = torch.einsum("bnhw,bn->bhw", x, sel2)[:, None]  # (B, 1, H, W)
+        local = [u1, u2, s] + ([f] if c.offset_channels else [])
+        rel = (heads if c.relation_source == "embeddings" else context)[:, 2:]  # (B, heads-2, D or 2h)
+        rel = rel.reshape(b, -1, 1, 1).expand(-1, -1, h, w)  # (B, (heads-2)*D, H, W)
+        up = self.unet(torch.cat(local + [rel], 1))  # (B, C, H, W)
+        if self.head_conv is not None:
+            o = self.out(F.elu(self.head_conv(torch.cat([up] + local, 1))))  # (B, n_out, H, W)
+        else:
+            o = self.out(torch.cat([up] + local, 1))
+        logits = o[:, :2]  # (B, 2, H, W)
+        prob = torch.softmax(logits.reshape(b, 2, h * w), -1)  # (B, 2, HW)
+        coords = self._coords(f, o)  # (B, 2 maps, 2 xy, H, W)
+        coords = coords.reshape(b, 2, 2, h * w)  # (B, map, xy, HW)
+        if self.training or c.decode == "softargmax":
+            points = torch.einsum("bkp,bkcp->bkc", prob, coords)  # (B, 2, 2)
+        else:
+            peak = prob.argmax(-1)  # (B, 2)
+            points = torch.gather(coords, 3, peak[:, :, None, None].expand(b, 2, 2, 1))[..., 0]  # (B, 2, 2)
+        heat = prob.view(b, 2, h, w)
+        return LangUNetOutput(points[:, 0], points[:, 1], attn, heat[:, 0], heat[:, 1], logits)
+
+    def _coords(self, f: torch.Tensor, o: torch.Tensor) -> torch.Tensor:
+        """Board (x, y) each cell stands for, per map: (B, 2, 2, H, W)."""
+        b = f.shape[0]
+        half = self.config.grid_cell / 2
+        base = self.centres[None, None].expand(b, 2, -1, -1, -1)  # (B, 2, 2, H, W)
+        if self.config.refine == "exact":
+            return base + (f * half)[:, None]  # an occupied cell stands for its object's centre
+        if self.config.refine == "learned":
+            delta = torch.tanh(o[:, 2:6]).view(b, 2, 2, *o.shape[-2:]) * half
+            return base + delta
+        return base

@@ -1,0 +1,108 @@
+"""The virtual tabletop: a seeded, deterministic table with cards and an overhead camera.
+
+This module is the public face of cardbot.sim's scene/camera/render modules:
+
+    scene = random_scene(seed=7, n_cards=8, layout="grid")
+    frame = render(scene, default_camera(), seed=7)     # frame.image_bgr, frame.cards (truth)
+    scene = scene.moved("10h", (120.0, -40.0), 15.0)     # the card lifted and put down on top
+    table = VirtualTabletop.random(seed=7)               # or statefully: table.capture(), table.move(...)
+
+Ground truth: CardTruth.corners_px are the sharp (un-rounded) corners of each card face, TL, TR,
+BR, BL of the upright card, projected with the lens distortion; the drawn outline's 50 % coverage
+lies on them to within a few hundredths of a pixel (tests/test_tabletop.py measures it).
+Speed: faces, table textures, distortion maps and noise are cached, so re-rendering a scene or
+rendering many scenes through one camera is fast; a new CameraModel costs a new distortion map and
+table texture (tens of ms), so for training data reuse a pool of random cameras.
+
+Frames: table mm (x to the image's right, y to the image's top, origin at the workspace
+centre); image px with OpenCV's pixel-centre convention (pixel (0, 0) is centred at (0, 0)).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from cardbot.sim.camera_model import CameraModel, CameraModelError, default_camera, fit_focal_px, random_camera
+from cardbot.sim.card_face import RANK_STYLES, SUIT_STYLES, CardFaceError, FaceStyle, draw_face
+from cardbot.sim.render import CardTruth, Rendering, compute_truth, render
+from cardbot.sim.scene import (DISTRACTOR_KINDS, CardPlacement, Distractor, GlareSpot, Lighting, Scene,
+                               SceneError, ShadowStyle, card_corners_mm)
+from cardbot.sim.scene_random import LAYOUTS, random_scene
+from cardbot.sim.textures import PATTERN_KINDS, TABLE_KINDS, TableStyle, TextureError
+
+__all__ = [
+    "CameraModel", "CameraModelError", "CardFaceError", "CardPlacement", "CardTruth", "DISTRACTOR_KINDS",
+    "Distractor", "FaceStyle", "GlareSpot", "LAYOUTS", "Lighting", "PATTERN_KINDS", "RANK_STYLES", "Rendering",
+    "SUIT_STYLES", "Scene", "SceneError", "ShadowStyle", "TABLE_KINDS", "TableStyle", "TextureError",
+    "card_corners_mm", "compute_truth", "contact_sheet", "default_camera", "draw_face", "draw_truth",
+    "fit_focal_px", "random_camera", "random_scene", "render", "VirtualTabletop",
+]
+
+
+class VirtualTabletop:
+    """A table that changes: the scene, the camera that watches it, and a frame counter.
+
+    For closed-loop use (the simulated arm moves cards, the assistant looks again): every
+    capture() renders the current scene with fresh sensor noise (seed + frame number), so two
+    frames of an unchanged table differ only as two real camera frames do.
+    """
+
+    def __init__(self, scene: Scene, camera: CameraModel | None = None, seed: int = 0) -> None:
+        self.scene = scene
+        self.camera = camera if camera is not None else default_camera()
+        self.seed = int(seed)
+        self.frames = 0  # frames captured so far
+
+    @classmethod
+    def random(cls, seed: int, n_cards: int | None = None, layout: str = "scatter",
+               camera: CameraModel | None = None) -> "VirtualTabletop":
+        camera = camera if camera is not None else default_camera()
+        return cls(random_scene(seed, n_cards, layout, camera=camera), camera, seed)
+
+    def capture(self) -> Rendering:
+        rendering = render(self.scene, self.camera, seed=self.seed * 100003 + self.frames)
+        self.frames += 1
+        return rendering
+
+    def move(self, code: str, center_mm: tuple[float, float], angle_deg: float) -> None:
+        """Lift the card and put it down on top of the others (SceneError if it is not there)."""
+        self.scene = self.scene.moved(code, center_mm, angle_deg)
+
+    def truth(self) -> tuple[CardTruth, ...]:
+        """The current cards' ground truth without rendering pixels."""
+        return compute_truth(self.scene, self.camera)
+
+
+def draw_truth(rendering: Rendering) -> np.ndarray:
+    """A copy of the frame with every card's outline, TL corner and code drawn (for looking)."""
+    img = rendering.image_bgr.copy()
+    for t in rendering.cards:
+        colour = (0, 200, 255) if t.cut else ((255, 80, 255) if t.occluded else (0, 255, 0))
+        pts = np.round(t.corners_px * 16).astype(np.int32).reshape(-1, 1, 2)
+        cv2.polylines(img, [pts], True, colour, 1, cv2.LINE_AA, shift=4)
+        cv2.circle(img, tuple(int(v) for v in np.round(t.corners_px[0])), 4, (0, 0, 255), -1, cv2.LINE_AA)
+        label = f"{t.code} {t.visible_fraction:.2f}"
+        org = (int(t.center_px[0]) - 30, int(t.center_px[1]))
+        cv2.putText(img, label, org, cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 3, cv2.LINE_AA)
+        cv2.putText(img, label, org, cv2.FONT_HERSHEY_SIMPLEX, 0.5, colour, 1, cv2.LINE_AA)
+    return img
+
+
+def contact_sheet(path: str | Path, seeds=range(6), layout: str = "random", cols: int = 3, random_cameras: bool = True,
+                  overlay: bool = False, scale: float = 0.5) -> Path:
+    """Render a few scenes side by side into one PNG (for looking at the renders)."""
+    tiles = []
+    for seed in seeds:
+        camera = random_camera(seed) if random_cameras else default_camera()
+        r = render(random_scene(seed, layout=layout, camera=camera), camera, seed)
+        img = draw_truth(r) if overlay else r.image_bgr
+        tiles.append(cv2.resize(img, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA))
+    while len(tiles) % cols:
+        tiles.append(np.zeros_like(tiles[0]))
+    rows = [np.hstack(tiles[i : i + cols]) for i in range(0, len(tiles), cols)]
+    out = Path(path)
+    cv2.imwrite(str(out), np.vstack(rows))
+    return out

@@ -1,0 +1,1 @@
+"""Training the language network: encoding examples, label-exact augmentation, the loop."""

@@ -1,0 +1,61 @@
+"""Examples -> padded tensors once, so every epoch only indexes, augments and rasterises."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import torch
+
+from ..data import Example
+from ..language import Vocabulary, tokenize
+from ..model.grid import SceneTensors, scene_tensors
+
+
+@dataclass(frozen=True)
+class EncodedSet:
+    tokens: torch.Tensor  # (N, T) long, 0 = padding
+    token_mask: torch.Tensor  # (N, T) bool
+    refs: torch.Tensor  # (N, T) bool: the token names an object by number (renumbered together)
+    scene: SceneTensors  # (N, M, ...) objects
+    start: torch.Tensor  # (N, 2) board units
+    end: torch.Tensor  # (N, 2) board units (0 where has_end is False)
+    has_end: torch.Tensor  # (N,) bool
+
+    def __len__(self) -> int:
+        return self.tokens.shape[0]
+
+    def take(self, idx: torch.Tensor) -> "EncodedSet":
+        s = self.scene
+        return EncodedSet(self.tokens[idx], self.token_mask[idx], self.refs[idx],
+                          SceneTensors(s.positions[idx], s.identities[idx], s.sizes[idx], s.mask[idx]),
+                          self.start[idx], self.end[idx], self.has_end[idx])
+
+
+def encode_tokens(texts: Sequence[str], vocab: Vocabulary) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, list[str]]:
+    """(tokens (N, T), mask (N, T), refs (N, T), unknown words) for sentences."""
+    toks = [tokenize(t) for t in texts]
+    t_max = max(1, max(len(t) for t in toks))
+    ids = torch.zeros(len(toks), t_max, dtype=torch.long)
+    refs = torch.zeros(len(toks), t_max, dtype=torch.bool)
+    unknown: list[str] = []
+    for i, sent in enumerate(toks):
+        if not sent:
+            sent = []
+        row, unk = vocab.encode([t.text for t in sent])
+        unknown += unk
+        ids[i, : len(row)] = torch.tensor(row, dtype=torch.long)
+        refs[i, : len(row)] = torch.tensor([t.is_reference for t in sent], dtype=torch.bool)
+    mask = ids != 0
+    mask[:, 0] = True  # an empty sentence still has one (unknown) token to attend to
+    ids[:, 0] = torch.where(ids[:, 0] == 0, torch.ones_like(ids[:, 0]), ids[:, 0])
+    return ids, mask, refs, unknown
+
+
+def encode(examples: Sequence[Example], vocab: Vocabulary, n_identities: int) -> tuple[EncodedSet, list[str]]:
+    tokens, mask, refs, unknown = encode_tokens([e.instruction for e in examples], vocab)
+    scene = scene_tensors([e.objects for e in examples], n_identities)
+    start = torch.tensor([e.start_board for e in examples], dtype=torch.float32)
+    has_end = torch.tensor([e.end_board is not None for e in examples])
+    end = torch.tensor([e.end_board or (0.0, 0.0) for e in examples], dtype=torch.float32)
+    return EncodedSet(tokens, mask, refs, scene, start, end, has_end), unknown

@@ -1,0 +1,236 @@
+"""The training loop: Adam, MAE on the soft-argmax points (end masked where absent), optional
+cell cross-entropy, label-exact augmentation, best-on-dev checkpoint, resume, and DDP when
+started by torchrun (gloo on CPU, nccl on CUDA)."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Callable, Sequence
+
+import torch
+import torch.distributed as dist
+import torch.nn.functional as F
+
+from ..data import Example
+from ..errors import ConfigError
+from ..evaluate import evaluate_encoded
+from ..language import Vocabulary, tokenize
+from ..model.checkpoint import git_commit, make_checkpoint, read_checkpoint, save_checkpoint
+from ..model.grid import rasterise
+from ..model.lang_unet import LangUNet, LangUNetConfig, LangUNetOutput
+from .augment import AugmentConfig, Augmenter
+from .encode import EncodedSet, encode
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    epochs: int = 30
+    batch_size: int = 32  # per process
+    lr: float = 1e-3  # the paper's
+    weight_decay: float = 1e-9  # the paper's
+    lr_schedule: str = "cosine"  # "cosine" to 0 over the run | "constant" (the paper)
+    warmup_epochs: float = 1.0
+    ce_weight: float = 1.0  # weight of a cross-entropy on the label's cell (0 = the paper: MAE only)
+    grad_clip: float = 5.0
+    seed: int = 0
+    threads: int = 1  # torch threads per process
+    device: str = "cpu"
+    augment: AugmentConfig = field(default_factory=AugmentConfig)
+    model: dict = field(default_factory=dict)  # LangUNetConfig fields to override
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        return d
+
+
+def paths_for(out: Path) -> tuple[Path, Path, Path]:
+    """(best checkpoint, last checkpoint for --resume, JSON-lines log)."""
+    out = Path(out)
+    stem = out.name[:-3] if out.name.endswith(".pt") else out.name
+    return out, out.with_name(stem + ".last.pt"), out.with_name(stem + ".log.jsonl")
+
+
+def build_vocab(train: Sequence[Example], n_identities: int) -> Vocabulary:
+    # every object number is always a word, so renumbering never produces <unk>
+    return Vocabulary.build(([t.text for t in tokenize(e.instruction)] for e in train),
+                            always=[str(k) for k in range(0, max(n_identities, 40) + 1)])
+
+
+def loss_fn(out: LangUNetOutput, batch: EncodedSet, model: LangUNet, ce_weight: float) -> torch.Tensor:
+    has_end = batch.has_end.float()  # (B,)
+    l_start = (out.start - batch.start).abs().sum(1)  # (B,) MAE over x and y
+    l_end = (out.end - batch.end).abs().sum(1) * has_end  # (B,) masked where there is no end
+    loss = (l_start.sum() + l_end.sum()) / len(batch)
+    if ce_weight > 0:
+        grid = model.config.grid()
+        b = len(batch)
+        logits = out.logits.reshape(b, 2, -1)  # (B, 2, HW)
+        cells = []
+        for xy in (batch.start, batch.end):
+            row, col = grid.cell_of(xy)
+            cells.append(row * grid.width + col)  # (B,)
+        ce_s = F.cross_entropy(logits[:, 0], cells[0], reduction="none")
+        ce_e = F.cross_entropy(logits[:, 1], cells[1], reduction="none") * has_end
+        loss = loss + ce_weight * (ce_s.sum() + ce_e.sum()) / b
+    return loss
+
+
+def _lr_at(cfg: TrainConfig, step: float, total: float) -> float:
+    warm = cfg.warmup_epochs / max(cfg.epochs, 1) * total
+    if step < warm:
+        return cfg.lr * (step + 1) / warm
+    if cfg.lr_schedule == "constant":
+        return cfg.lr
+    return cfg.lr * 0.5 * (1 + math.cos(math.pi * min(1.0, (step - warm) / max(1.0, total - warm))))
+
+
+def _score(m: dict) -> float:
+    return m["start"]["ta"] + m["end"]["ta"]  # select on both points, as Table I reports both
+
+
+def train(train_examples: Sequence[Example], dev_examples: Sequence[Example], out: Path,
+          cfg: TrainConfig, data_meta: dict | None = None, resume: bool = False,
+          on_epoch: Callable[[dict], None] | None = None, progress: bool = True) -> dict:
+    """Train, keep the best-on-dev checkpoint at `out` and the resumable state next to it."""
+    world, rank = int(os.environ.get("WORLD_SIZE", "1")), int(os.environ.get("RANK", "0"))
+    if world > 1 and not dist.is_initialized():
+        dist.init_process_group("nccl" if cfg.device == "cuda" else "gloo")
+    if cfg.device == "cuda" and not torch.cuda.is_available():
+        raise ConfigError("--device cuda but no CUDA GPU is visible; use --device cpu")
+    device = torch.device(cfg.device if cfg.device != "cuda" else f"cuda:{int(os.environ.get('LOCAL_RANK', 0))}")
+    torch.set_num_threads(cfg.threads)
+    best_path, last_path, log_path = paths_for(out)
+
+    if resume and not last_path.is_file():
+        raise ConfigError(f"--resume: {last_path} not found; train without --resume first")
+    state = read_checkpoint(last_path) if resume else None
+    torch.manual_seed(cfg.seed)
+    base = LangUNetConfig(**cfg.model)
+    vocab = Vocabulary(tuple(state["vocabulary"])) if state else build_vocab(train_examples, base.n_identities)
+    mcfg = LangUNetConfig.from_dict(state["model_config"]) if state else LangUNetConfig(
+        **{**cfg.model, "vocab_size": len(vocab)})
+    model = LangUNet(mcfg).to(device)
+    train_set, unknown_train = encode(train_examples, vocab, mcfg.n_identities)
+    dev_set, unknown_dev = encode(dev_examples, vocab, mcfg.n_identities)
+    augment = Augmenter(vocab, mcfg.n_identities, cfg.augment)
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    gen = torch.Generator().manual_seed(cfg.seed * 1000 + rank)
+    epoch0, best, history, seconds = 0, -1.0, [], 0.0
+    if state:
+        model.load_state_dict(state["state_dict"])
+        opt.load_state_dict(state["optimizer"])
+        gen.set_state(state["rng"]["generator"])
+        torch.set_rng_state(state["rng"]["torch"])  # dropout draws from the global generator
+        epoch0, best, history, seconds = state["epoch"], state["best_score"], state["history"], state["train_seconds"]
+    net = model
+    if world > 1:
+        net = torch.nn.parallel.DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None)
+
+    steps_per_epoch = max(1, len(train_set) // (cfg.batch_size * world))
+    total_steps = steps_per_epoch * cfg.epochs
+    meta = {"data": {**(data_meta or {}), "n_train": len(train_set), "n_dev": len(dev_set),
+                     "unknown_dev_words": sorted(set(unknown_dev))[:50]},
+            "train_config": cfg.to_dict(), "git_commit": git_commit(), "world_size": world}
+    grid = mcfg.grid()
+    bar = _Progress(progress and rank == 0, cfg.epochs, epoch0)
+    try:
+        for epoch in range(epoch0, cfg.epochs):
+            t0 = time.time()
+            net.train()
+            perm = torch.randperm(len(train_set), generator=torch.Generator().manual_seed(cfg.seed + 7919 * epoch))
+            mine = perm[: steps_per_epoch * cfg.batch_size * world][rank::world]  # this process's share
+            total = 0.0
+            for k in range(steps_per_epoch):
+                for g in opt.param_groups:
+                    g["lr"] = _lr_at(cfg, epoch * steps_per_epoch + k, total_steps)
+                batch = augment(train_set.take(mine[k * cfg.batch_size:(k + 1) * cfg.batch_size]), gen)
+                x, s, f = rasterise(grid, batch.scene)
+                out_b = net(batch.tokens.to(device), batch.token_mask.to(device), x.to(device), s.to(device), f.to(device))
+                loss = loss_fn(out_b, _to(batch, device), model, cfg.ce_weight)
+                opt.zero_grad(set_to_none=True)
+                loss.backward()
+                if cfg.grad_clip > 0:
+                    torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
+                opt.step()
+                total += loss.detach().item()
+                bar.step(k + 1, steps_per_epoch, total / (k + 1))
+            row = {"epoch": epoch + 1, "loss": total / steps_per_epoch}
+            if rank == 0:
+                row["dev"] = evaluate_encoded(model, dev_set)
+            seconds += time.time() - t0  # training and the dev evaluation, not the saving
+            row["seconds"] = round(seconds, 1)
+            if rank == 0:
+                improved = _score(row["dev"]) > best
+                if improved:
+                    best = _score(row["dev"])
+                    save_checkpoint(make_checkpoint(model, vocab, **meta, dev_metrics=row["dev"], epoch=epoch + 1,
+                                                    train_seconds=round(seconds, 1), created=_now()), best_path)
+                history.append(row)
+                save_checkpoint(make_checkpoint(model, vocab, **meta, dev_metrics=row["dev"], epoch=epoch + 1,
+                                                train_seconds=round(seconds, 1), created=_now(),
+                                                optimizer=opt.state_dict(), rng={"generator": gen.get_state(), "torch": torch.get_rng_state()},
+                                                best_score=best, history=history), last_path)
+                with open(log_path, "a", encoding="utf-8") as fh:
+                    fh.write(json.dumps(row) + "\n")
+                bar.epoch_done(row, improved)
+                if on_epoch:
+                    on_epoch(row)
+            if world > 1:
+                dist.barrier()
+    finally:
+        bar.close()
+    return {"best_score": best, "history": history, "train_seconds": seconds, "best_path": str(best_path),
+            "unknown_train_words": len(set(unknown_train)), "unknown_dev_words": sorted(set(unknown_dev))}
+
+
+def _to(b: EncodedSet, device: torch.device) -> EncodedSet:
+    if device.type == "cpu":
+        return b
+    return EncodedSet(b.tokens.to(device), b.token_mask.to(device), b.refs.to(device), b.scene,
+                      b.start.to(device), b.end.to(device), b.has_end.to(device))
+
+
+def _now() -> str:
+    return time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+
+
+class _Progress:
+    """A Rich progress bar on stderr with the loss and the last dev accuracy, plus one line per epoch."""
+
+    def __init__(self, enabled: bool, epochs: int, epoch0: int):
+        self.enabled = enabled
+        if not enabled:
+            return
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+        from ..cli.common import err
+
+        self.err = err
+        self.p = Progress(TextColumn("[bold]epoch {task.fields[epoch]}/{task.total}"), BarColumn(),
+                          MofNCompleteColumn(), TextColumn("loss {task.fields[loss]:.4f}"),
+                          TextColumn("{task.fields[dev]}"), TimeElapsedColumn(), console=err, transient=False)
+        self.p.start()
+        self.task = self.p.add_task("train", total=epochs, completed=epoch0, epoch=epoch0 + 1, loss=float("nan"), dev="")
+
+    def step(self, k: int, n: int, loss: float) -> None:
+        if self.enabled:
+            done = self.p.tasks[0].completed
+            self.p.update(self.task, loss=loss, epoch=int(done) + 1)
+
+    def epoch_done(self, row: dict, improved: bool) -> None:
+        if not self.enabled:
+            return
+        d = row["dev"]
+        dev = f"dev TA start {d['start']['ta']:.1%} end {d['end']['ta']:.1%}"
+        self.p.update(self.task, advance=1, dev=dev)
+        self.err.print(f"epoch {row['epoch']}: loss {row['loss']:.4f}, {dev}, "
+                       f"end MSE {d['end']['mse']:.4f}{' (best, saved)' if improved else ''} [{row['seconds']:.0f}s]")
+
+    def close(self) -> None:
+        if self.enabled:
+            self.p.stop()

@@ -1,0 +1,182 @@
+"""The card detector: every card in a frame with its outline, centre, angle, identity and flags.
+
+    from cardbot.vision.detector import detect
+    for d in detect(frame_bgr, image_to_table=H):   # H: 3x3 image px -> table mm, or None
+        print(d.card, d.center_px, d.center_mm, d.angle_deg, d.confidence, d.flags)
+
+Flags: "cut" (runs off the image: never pick it), "occluded" (another card lies on it or
+part of it is hidden), "unreadable" (its index could not be read: card is "unknown").
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from ..cards import UNKNOWN
+from ..errors import BadInput
+from .errors import check_bgr_image
+from .identify import CORNERS, Identifier, corner_crops, load_identifier, pool_reading
+from .localise import CardQuad, find_card_quads
+
+CARD_SIZE_MM = (63.0, 88.0)
+
+
+@dataclass(frozen=True, eq=False)
+class Detection:
+    card: str  # "10h", "Qs", ... or "unknown"
+    corners_px: np.ndarray  # (4, 2) TL, TR, BR, BL of the upright card (top = the end nearer the image top)
+    center_px: tuple[float, float]  # where the diagonals cross (the true centre under perspective)
+    angle_deg: float  # counter-clockwise rotation from upright, in (-90, 90]; table frame when calibrated
+    confidence: float  # 0..1, from the index classifier's corner agreement
+    flags: tuple[str, ...] = ()  # "cut", "occluded", "unreadable"
+    center_mm: tuple[float, float] | None = None  # table mm, when an image->table homography is given
+
+    def to_json(self) -> dict:
+        """The `cardbot detect --json` object of this card."""
+        obj = {"card": self.card,
+               "center_px": [round(float(v), 2) for v in self.center_px],
+               "corners_px": [[round(float(x), 2), round(float(y), 2)] for x, y in self.corners_px],
+               "angle_deg": round(float(self.angle_deg), 2),
+               "confidence": round(float(self.confidence), 4),
+               "flags": list(self.flags)}
+        if self.center_mm is not None:
+            obj["center_mm"] = [round(float(v), 2) for v in self.center_mm]
+        return obj
+
+
+def check_homography(image_to_table: object) -> np.ndarray | None:
+    """The image->table homography as a float (3, 3) array, or raise BadInput saying why."""
+    if image_to_table is None:
+        return None
+    h = np.asarray(image_to_table, dtype=np.float64)
+    if h.shape != (3, 3) or not np.all(np.isfinite(h)) or abs(np.linalg.det(h)) < 1e-12:
+        raise BadInput(f"image_to_table must be a finite, invertible 3x3 homography (got shape {h.shape}); "
+                       "run `cardbot calibrate` or pass None to detect without table coordinates")
+    return h
+
+
+def _apply(h: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    return cv2.perspectiveTransform(np.asarray(pts, np.float64).reshape(1, -1, 2), h)[0]
+
+
+def diagonal_centre(quad: np.ndarray) -> np.ndarray:
+    """Intersection of the diagonals of a quad (4, 2): the projected centre of a rectangle."""
+    p0, p1, p2, p3 = np.asarray(quad, np.float64)
+    d1, d2 = p2 - p0, p3 - p1
+    den = d1[0] * d2[1] - d1[1] * d2[0]
+    if abs(den) < 1e-12:
+        return quad.mean(axis=0)
+    t = ((p1[0] - p0[0]) * d2[1] - (p1[1] - p0[1]) * d2[0]) / den
+    return p0 + t * d1
+
+
+def upright_corners(quad: np.ndarray, h_img_to_table: np.ndarray | None) -> np.ndarray:
+    """Reorder a clockwise quad to TL, TR, BR, BL of the upright card.
+
+    The short sides are the card's top and bottom (measured on the table when calibrated, as
+    perspective can make a card look wider than tall); the top is the short side nearer the
+    image's top, which puts the angle in (-90, 90].
+    """
+    q = np.asarray(quad, np.float64)
+    pts = _apply(h_img_to_table, q) if h_img_to_table is not None else q
+    sides = np.linalg.norm(pts - np.roll(pts, -1, axis=0), axis=1)  # side i: corner i -> i+1
+    start = 0 if sides[0] + sides[2] <= sides[1] + sides[3] else 1  # side start..start+1 is short
+    q = np.roll(q, -start, axis=0)  # sides 0 and 2 are now the short ones
+    top_mid, bottom_mid = (q[0] + q[1]) / 2, (q[2] + q[3]) / 2
+    if top_mid[1] > bottom_mid[1] + 1e-9 or (abs(top_mid[1] - bottom_mid[1]) <= 1e-9 and top_mid[0] > bottom_mid[0]):
+        q = np.roll(q, 2, axis=0)
+    return q
+
+
+def card_angle_deg(corners: np.ndarray, h_img_to_table: np.ndarray | None) -> float:
+    """CCW angle of the card's up axis from upright, in (-90, 90]; table frame when calibrated."""
+    if h_img_to_table is not None:
+        t = _apply(h_img_to_table, corners)
+        up = (t[0] + t[1]) / 2 - (t[2] + t[3]) / 2  # table: y up
+        angle = math.degrees(math.atan2(-up[0], up[1]))
+    else:
+        up = (corners[0] + corners[1]) / 2 - (corners[2] + corners[3]) / 2  # image: v down
+        angle = math.degrees(math.atan2(-up[0], -up[1]))
+    while angle <= -90.0:
+        angle += 180.0
+    while angle > 90.0:
+        angle -= 180.0
+    return angle
+
+
+def _occluded(quads: list[CardQuad]) -> list[bool]:
+    """A card is occluded when part of its outline is hidden, or a fuller card overlaps it."""
+    out = []
+    for i, q in enumerate(quads):
+        hidden = q.fill < 0.93
+        for j, o in enumerate(quads):
+            if i == j or o.fill <= q.fill:
+                continue
+            inter, _ = cv2.intersectConvexConvex(q.corners_px.astype(np.float32), o.corners_px.astype(np.float32))
+            if inter > 0.02 * cv2.contourArea(q.corners_px.astype(np.float32)):
+                hidden = True
+        out.append(hidden)
+    return out
+
+
+def detect(image_bgr: np.ndarray, image_to_table: np.ndarray | None = None, *,
+           identifier: Identifier | None = None, min_confidence: float = 0.6,
+           card_size_mm: tuple[float, float] = CARD_SIZE_MM) -> list[Detection]:
+    """Find and read every card in a BGR frame, sorted top-to-bottom then left-to-right."""
+    image = check_bgr_image(image_bgr)
+    h_img_to_table = check_homography(image_to_table)
+    ident = identifier if identifier is not None else load_identifier()
+    quads = find_card_quads(image, h_img_to_table, card_size_mm)
+    occluded = _occluded(quads)
+    uprights = [upright_corners(q.corners_px, h_img_to_table) for q in quads]
+
+    # two index corners per card (all four when part of it is hidden), one network call
+    which = [CORNERS if occ else CORNERS[:2] for occ in occluded]
+    crops = [corner_crops(image, c, card_size_mm, w) for c, w in zip(uprights, which)]
+    readings = _read(ident, crops, min_confidence)
+    # an almost square outline (a stretched photo, a steep view) may have its long side
+    # wrong: where no index was seen, read the card turned by 90 degrees too
+    retry = [i for i, r in enumerate(readings) if r.index_seen < 0.5]
+    if retry:
+        turned = {i: np.roll(uprights[i], 1, axis=0) for i in retry}
+        again = _read(ident, [corner_crops(image, turned[i], card_size_mm, which[i]) for i in retry],
+                      min_confidence)
+        for i, r in zip(retry, again):
+            if r.index_seen > readings[i].index_seen and r.confidence > readings[i].confidence:
+                readings[i] = r
+                uprights[i] = upright_corners_turned(turned[i])
+    dets = []
+    for q, corners, reading, occ in zip(quads, uprights, readings, occluded):
+        flags = tuple(f for f, on in (("cut", q.cut), ("occluded", occ), ("unreadable", reading.card == UNKNOWN)) if on)
+        centre = diagonal_centre(corners)
+        centre_mm = None
+        if h_img_to_table is not None:
+            c = _apply(h_img_to_table, centre[None])[0]
+            centre_mm = (float(c[0]), float(c[1]))
+        corners.setflags(write=False)
+        dets.append(Detection(reading.card, corners, (float(centre[0]), float(centre[1])),
+                              card_angle_deg(corners, h_img_to_table), reading.confidence, flags, centre_mm))
+    dets.sort(key=lambda d: (round(d.center_px[1] / 40.0), d.center_px[0]))
+    return dets
+
+
+def upright_corners_turned(corners: np.ndarray) -> np.ndarray:
+    """Corners read with the long side across: keep TL..BL as read, top nearer the image top."""
+    q = np.asarray(corners, np.float64)
+    top_mid, bottom_mid = (q[0] + q[1]) / 2, (q[2] + q[3]) / 2
+    return np.roll(q, 2, axis=0) if top_mid[1] > bottom_mid[1] else q
+
+
+def _read(ident: Identifier, crops: list[np.ndarray], min_confidence: float) -> list:
+    if not crops:
+        return []
+    rank_p, suit_p = ident.probabilities(np.concatenate(crops))
+    out, k = [], 0
+    for c in crops:
+        out.append(pool_reading(rank_p[k:k + len(c)], suit_p[k:k + len(c)], min_confidence))
+        k += len(c)
+    return out

@@ -1,0 +1,136 @@
+"""Read rank and suit: cut the corner indices out of a located card and classify them.
+
+A located card is a quad whose corners are the upright card's TL, TR, BR, BL. Its corner
+regions are warped straight out of the frame (one homography per crop, no full-card warp).
+The index sits in the top-left and, turned 180 degrees, the bottom-right corner; four-index
+decks repeat it in the other two corners. A card face is 180-degree symmetric, so the BR crop
+is rotated to look like the TL one and the network never needs to know which end is up.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from ..cards import RANKS, SUITS, UNKNOWN
+from ..paths import PROJECT_ROOT
+from .errors import IdentifierWeightsError
+
+CROP_PX_PER_MM = 2.0  # resolution of the crops the network sees
+CROP_W_MM, CROP_H_MM = 14.0, 28.0  # region of the card (from its corner) that holds the index
+DEFAULT_WEIGHTS = PROJECT_ROOT / "weights" / "card-identifier.pt"
+CORNERS = ("tl", "br", "tr", "bl")  # crop order; tr and bl only matter for four-index decks
+
+
+@dataclass(frozen=True)
+class CardReading:
+    card: str  # e.g. "10h", or "unknown"
+    confidence: float  # 0..1: P(rank) * P(suit) of the pooled corners, times their agreement
+    rank_probs: np.ndarray  # (13,) pooled over the corners that show an index
+    suit_probs: np.ndarray  # (4,)
+    index_seen: float  # how sure the network is that some corner shows an index (0..1)
+
+
+def crop_homographies(size_mm: tuple[float, float]) -> dict[str, np.ndarray]:
+    """3x3 maps from crop pixels to card mm (x right, y down on the upright card), per corner."""
+    w, h = size_mm
+    s = 1.0 / CROP_PX_PER_MM
+    # pixel centres at integers: crop pixel (j, i) covers card mm [j s, (j+1) s] from the corner
+    tl = np.array([[s, 0, s / 2], [0, s, s / 2], [0, 0, 1]])
+    rot = np.array([[-1, 0, w], [0, -1, h], [0, 0, 1.0]])  # the card turned 180 degrees
+    tr = np.array([[1, 0, w - CROP_W_MM], [0, 1, 0], [0, 0, 1.0]]) @ tl
+    return {"tl": tl, "br": rot @ tl, "tr": tr, "bl": rot @ tr}
+
+
+def card_to_image(corners_px: np.ndarray, size_mm: tuple[float, float]) -> np.ndarray:
+    """Homography from card mm (upright, origin top-left) to image px, from the 4 corners."""
+    w, h = size_mm
+    src = np.array([[0, 0], [w, 0], [w, h], [0, h]], np.float32)
+    return cv2.getPerspectiveTransform(src, np.asarray(corners_px, np.float32))
+
+
+def corner_crops(image_bgr: np.ndarray, corners_px: np.ndarray, size_mm: tuple[float, float],
+                 which: tuple[str, ...] = CORNERS) -> np.ndarray:
+    """(len(which), H, W, 3) uint8 index crops of one card; corners_px are its TL, TR, BR, BL."""
+    h_img = card_to_image(corners_px, size_mm)
+    maps = crop_homographies(size_mm)
+    size = (round(CROP_W_MM * CROP_PX_PER_MM), round(CROP_H_MM * CROP_PX_PER_MM))
+    out = []
+    for name in which:
+        m = h_img @ maps[name]  # crop px -> image px
+        # the crop is smaller than the card's footprint in most frames: area-average by
+        # pre-blurring only when the frame is much finer than the crop
+        out.append(cv2.warpPerspective(image_bgr, m, size, flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                                       borderMode=cv2.BORDER_REPLICATE))
+    return np.stack(out)
+
+
+class Identifier:
+    """The corner-index classifier, loaded once from a weights file."""
+
+    def __init__(self, weights_path: str | Path = DEFAULT_WEIGHTS):
+        import torch
+
+        from .index_net import model_from_checkpoint
+
+        path = Path(weights_path)
+        if not path.is_file():
+            raise IdentifierWeightsError(
+                f"card-identifier weights not found at {path}; train them with "
+                "`cardbot train identifier --out weights/card-identifier.pt` or pass the right path")
+        try:
+            ckpt = torch.load(path, map_location="cpu", weights_only=True)
+            self.model = model_from_checkpoint(ckpt)
+        except (ValueError, KeyError, RuntimeError, TypeError, EOFError) as e:
+            raise IdentifierWeightsError(f"{path} is not usable card-identifier weights ({e}); "
+                                         "retrain with `cardbot train identifier`") from None
+        self.meta = ckpt.get("meta", {})
+        self.path = path
+
+    def probabilities(self, crops_bgr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(N, H, W, 3) uint8 crops -> (rank probs (N, 14), suit probs (N, 5)), last = none."""
+        import torch
+
+        from .index_net import normalise_crops
+
+        if len(crops_bgr) == 0:
+            return np.zeros((0, len(RANKS) + 1)), np.zeros((0, len(SUITS) + 1))
+        with torch.inference_mode():
+            x = normalise_crops(torch.from_numpy(np.ascontiguousarray(crops_bgr)))  # (N, 3, H, W)
+            rank_logits, suit_logits = self.model(x)
+            return (torch.softmax(rank_logits, 1).numpy().astype(np.float64),
+                    torch.softmax(suit_logits, 1).numpy().astype(np.float64))
+
+
+def pool_reading(rank_p: np.ndarray, suit_p: np.ndarray, min_confidence: float) -> CardReading:
+    """Combine the corners of one card: (K, 14) and (K, 5) probabilities -> one reading.
+
+    Each corner votes with the weight it gives to "there is an index here". Two corners that
+    both see an index but disagree lower the confidence (their agreement multiplies it).
+    """
+    seen = np.minimum(1.0 - rank_p[:, -1], 1.0 - suit_p[:, -1])  # (K,)
+    weight = seen ** 2 + 1e-6
+    r = (weight[:, None] * rank_p[:, :-1]).sum(0) / weight.sum()  # (13,)
+    s = (weight[:, None] * suit_p[:, :-1]).sum(0) / weight.sum()  # (4,)
+    r, s = r / max(r.sum(), 1e-9), s / max(s.sum(), 1e-9)
+    ri, si = int(np.argmax(r)), int(np.argmax(s))
+    confident = seen > 0.5
+    if confident.sum() >= 2:  # agreement: how much each confident corner backs the pooled answer
+        rn = rank_p[confident, :-1] / rank_p[confident, :-1].sum(1, keepdims=True)
+        sn = suit_p[confident, :-1] / suit_p[confident, :-1].sum(1, keepdims=True)
+        agree = float(np.min(rn[:, ri] * sn[:, si])) ** 0.25
+    else:
+        agree = 1.0
+    index_seen = float(seen.max()) if len(seen) else 0.0
+    confidence = float(r[ri] * s[si] * agree * min(1.0, index_seen / 0.8))
+    card = RANKS[ri] + SUITS[si] if confidence >= min_confidence else UNKNOWN
+    return CardReading(card, confidence, r, s, index_seen)
+
+
+@lru_cache(maxsize=4)
+def load_identifier(weights_path: str = str(DEFAULT_WEIGHTS)) -> Identifier:
+    return Identifier(weights_path)

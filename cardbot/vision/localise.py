@@ -1,0 +1,580 @@
+"""Find card outlines in a frame: bright low-saturation regions cut apart by edges, fitted with quads.
+
+Why this design: a card face is the brightest, least saturated thing on most tables, but on a
+white table it is no brighter than the table, and touching cards merge into one bright blob.
+Intensity edges (card borders, their shadows) separate both cases, so the face mask is cut
+along a dilated edge map before taking connected regions. Each region is fitted with the
+smallest quad whose sides lie on its convex hull (this also rebuilds a corner hidden under
+another card), and the quad is then refined at full resolution by fitting lines to sub-pixel
+edge points sampled across each side.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+WORK_LONG_SIDE_PX = 640  # segmentation runs on a frame scaled to this long side (speed)
+MIN_AREA_FRAC = 0.0015  # a card covers at least this fraction of the frame
+MAX_AREA_FRAC = 0.5  # ... and at most this
+MIN_SIDE_RATIO = 0.38  # short/long side of a card quad in the image (oblique, stretched photos)
+MIN_FILL = 0.6  # region area / quad area below this is not one card
+GOOD_FILL = 0.9  # ... above this it is one whole card; between, try splitting it first
+
+
+@dataclass(frozen=True)
+class CardQuad:
+    """One card outline in full-resolution image pixels."""
+
+    corners_px: np.ndarray  # (4, 2) float64, clockwise in the image (u right, v down)
+    fill: float  # visible region area / quad area (1 = nothing hidden)
+    cut: bool  # the card runs off the image edge
+    edge_support: float  # fraction of side samples that found a sharp edge (0..1)
+
+
+CHROMA_WEIGHT = 1.2  # how much colourfulness (max - min channel) counts against whiteness
+
+
+def light_chroma(bgr: np.ndarray) -> np.ndarray:
+    """(h, w, 2) uint8: lightness (grey level) and chroma (max - min of B, G, R) per pixel.
+
+    A cheap stand-in for Lab (OpenCV's 8-bit Lab conversion costs several milliseconds)."""
+    b, g, r = cv2.split(bgr)
+    chroma = cv2.subtract(cv2.max(cv2.max(b, g), r), cv2.min(cv2.min(b, g), r))
+    return np.dstack([cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY), chroma])
+
+
+def _white_cast(lab: np.ndarray) -> float:
+    """Median chroma of the brightest tenth of the frame: the colour cast of its whites."""
+    sub = lab[::4, ::4]  # a sparse sample is plenty for two percentiles
+    bright = sub[:, :, 0] > np.percentile(sub[:, :, 0], 90)
+    return float(np.median(sub[:, :, 1][bright])) if np.any(bright) else 0.0
+
+
+def _face_mask(lab: np.ndarray) -> np.ndarray:
+    """(h, w) uint8 0/255: pixels bright and grey enough to be a card face."""
+    l_chan = lab[:, :, 0].astype(np.float32)
+    chroma = lab[:, :, 1].astype(np.float32)
+    # Remove the global colour cast (warm light makes white cards yellowish) before the grey test.
+    cast = _white_cast(lab)
+    score = np.clip(l_chan - CHROMA_WEIGHT * np.maximum(chroma - cast, 0), 0, 255).astype(np.uint8)  # (h, w)
+    otsu, _ = cv2.threshold(score, 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
+    high = float(np.percentile(l_chan[::4, ::4], 99))
+    # Otsu alone splits a white table from its cards; cap it relative to the brightest pixels.
+    thr = min(otsu, 0.62 * high)
+    # Uneven light: where the local white (a max filter over about a card) is darker than the
+    # frame's, lower the threshold with it, so cards in a dim corner still count as white.
+    h, w = score.shape
+    tiny = cv2.resize(score, (max(1, w // 8), max(1, h // 8)), interpolation=cv2.INTER_AREA)
+    local = cv2.GaussianBlur(cv2.dilate(tiny, np.ones((7, 7), np.uint8)), (0, 0), 2.0)
+    local = cv2.resize(local, (w, h), interpolation=cv2.INTER_LINEAR).astype(np.float32)
+    thr_map = np.minimum(thr, np.maximum(0.75 * local, 0.35 * thr))
+    return ((score > thr_map) * 255).astype(np.uint8)
+
+
+def _fill_holes(mask: np.ndarray, min_thickness: float = 1.5) -> np.ndarray:
+    """Fill enclosed dark holes (pips, court pictures) thicker than min_thickness px on average
+    (the shadow line or gap between two touching cards is thin and may bend round a corner)."""
+    contours, hier = cv2.findContours(mask, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
+    filled = mask.copy()
+    if hier is None:
+        return filled
+    holes = [c for c, hh in zip(contours, hier[0]) if hh[3] >= 0]
+    keep = [c for c in holes if cv2.contourArea(c) > min_thickness * cv2.arcLength(c, True)]  # 2A/P > 2t
+    cv2.drawContours(filled, keep, -1, 255, thickness=cv2.FILLED)
+    return filled
+
+
+def _region_masks(lab: np.ndarray) -> tuple:
+    """Two (h, w) uint8 masks of candidate card regions: the face mask cut along all edges, and
+    the face mask with holes filled cut along edges that are not those of the filled holes.
+
+    Low Canny thresholds so that a white card's border on a white table shows. The first mask
+    is right for white tables; the second for court cards, whose thin white frame the first
+    breaks into pieces (glyph edges near the border cut it), but it can leak on white tables
+    where a glyph touches a border shadow. Quads from both are pooled and deduplicated.
+    """
+    face = _face_mask(lab)
+    edges = cv2.Canny(cv2.GaussianBlur(lab[:, :, 0], (3, 3), 0), 12, 36, L2gradient=True)
+    kernel = np.ones((3, 3), np.uint8)
+    plain = face & ~cv2.dilate(_bridge_seams(edges, face), kernel)
+    # court cards: every hole filled (glyphs too), cut along the edges away from the holes,
+    # and small breaks closed, so the frame line and the glyphs near the border cannot cut the
+    # thin white margin apart (touching cards this merges are split again by size or shape)
+    filled = _fill_holes(face, 0.0)
+    holes = cv2.dilate(filled & ~face, kernel)
+    court = filled & ~cv2.dilate(_bridge_seams(edges & ~holes, filled), kernel)
+    court = _fill_holes(cv2.morphologyEx(court, cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8)), 0.0)
+    return tuple(cv2.morphologyEx(m, cv2.MORPH_OPEN, kernel) for m in (plain, court))
+
+
+def _bridge_seams(edges: np.ndarray, face: np.ndarray) -> np.ndarray:
+    """Edges plus straight segments drawn through dashed ones inside the face mask.
+
+    Where two cards touch or one lies on another, the border between them is often only a
+    faint, broken line; a probabilistic Hough transform joins its pieces so the cut is closed.
+    """
+    inner = edges & cv2.erode(face, np.ones((3, 3), np.uint8))
+    h, w = edges.shape
+    min_len = max(12, int(0.03 * max(h, w)))
+    segs = cv2.HoughLinesP(inner, 1, np.pi / 180, threshold=12, minLineLength=min_len, maxLineGap=8)
+    if segs is None:
+        return edges
+    out = edges.copy()
+    for x1, y1, x2, y2 in segs.reshape(-1, 4):
+        cv2.line(out, (int(x1), int(y1)), (int(x2), int(y2)), 255, 1)
+    return out
+
+
+def _cross(a, b) -> tuple:
+    """Cross product of two 3-vectors (plain floats: np.cross is slow for single vectors)."""
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
+def _line_through(p, q) -> tuple:
+    """Homogeneous line (a, b, c) through two points."""
+    return _cross((float(p[0]), float(p[1]), 1.0), (float(q[0]), float(q[1]), 1.0))
+
+
+def _intersect(l1, l2) -> np.ndarray | None:
+    x = _cross(l1, l2)
+    if abs(x[2]) < 1e-9:
+        return None
+    return np.array([x[0] / x[2], x[1] / x[2]])
+
+
+def _poly_area(pts: np.ndarray) -> float:
+    return float(abs(cv2.contourArea(pts.astype(np.float32))))
+
+
+def _quad_from_hull(hull: np.ndarray) -> np.ndarray | None:
+    """The smallest convex quad whose four sides lie on hull edges and which contains the hull."""
+    perim = cv2.arcLength(hull, True)
+    poly = cv2.approxPolyDP(hull, 0.02 * perim, True).reshape(-1, 2).astype(np.float64)
+    if len(poly) < 4:
+        return None
+    if len(poly) == 4:
+        return poly
+    if len(poly) > 8:  # keep the eight longest edges' polygon manageable
+        poly = cv2.approxPolyDP(hull, 0.04 * perim, True).reshape(-1, 2).astype(np.float64)
+        if len(poly) == 4:
+            return poly
+        if len(poly) < 4 or len(poly) > 8:
+            return None
+    n = len(poly)
+    lines = [_line_through(poly[i], poly[(i + 1) % n]) for i in range(n)]
+    hull_pts = hull.reshape(-1, 2).astype(np.float64)
+    hull_area = _poly_area(hull_pts)
+    centre = hull_pts.mean(axis=0)
+    # every line as a unit normal pointing into the hull: signed distance >= 0 inside
+    unit = []
+    for a, b, c in lines:
+        norm = math.hypot(a, b) or 1.0
+        sign = 1.0 if a * centre[0] + b * centre[1] + c >= 0 else -1.0
+        unit.append(np.array([a, b, c]) * (sign / norm))
+    dists = np.array([hull_pts @ u[:2] + u[2] for u in unit])  # (n, P) hull points vs lines
+    tol = 0.025 * perim  # hull points may bulge past the approximated polygon by its epsilon
+    ok_line = dists.min(axis=1) > -tol  # a side must have the whole hull on its inner side
+    best, best_area = None, np.inf
+    for combo in itertools.combinations([i for i in range(n) if ok_line[i]], 4):
+        corners = []
+        for a, b in zip(combo, combo[1:] + combo[:1]):
+            p = _intersect(lines[a], lines[b])
+            if p is None:
+                break
+            corners.append(p)
+        if len(corners) != 4:
+            continue
+        quad = np.array(corners)
+        if not cv2.isContourConvex(quad.astype(np.float32)):
+            continue
+        area = _poly_area(quad)
+        if area < best_area and area <= 3.0 * hull_area:
+            best, best_area = quad, area
+    return best
+
+
+def order_clockwise(quad: np.ndarray) -> np.ndarray:
+    """(4, 2) corners sorted clockwise in the image (v down), starting from any corner."""
+    c = quad.mean(axis=0)
+    ang = np.arctan2(quad[:, 1] - c[1], quad[:, 0] - c[0])
+    return quad[np.argsort(ang)]
+
+
+SIDE_SAMPLES = 20  # edge samples per side
+
+
+def refine_quad(gray: np.ndarray, quad: np.ndarray, search_px: float, outward_px: float = 0.0,
+                skip_sides: tuple = ()) -> tuple:
+    """Move each side onto the strongest nearby edge (sub-pixel) and re-intersect the sides.
+
+    quad is clockwise in the image. A side with too few consistent edge points (a white card on a
+    white table, a side hidden under another card) keeps its coarse line, pushed outward by
+    outward_px (the segmentation region sits that far inside the true edge).
+    Returns (refined (4, 2) corners, fraction of sides that locked onto an edge).
+    """
+    quad = np.asarray(quad, dtype=np.float64)
+    p0 = quad  # (4, 2) side i runs from corner i to corner i+1
+    p1 = np.roll(quad, -1, axis=0)
+    length = np.linalg.norm(p1 - p0, axis=1)  # (4,)
+    d = (p1 - p0) / np.maximum(length, 1e-9)[:, None]
+    n = np.stack([-d[:, 1], d[:, 0]], axis=1)  # (4, 2) inward normals (clockwise quad, v down)
+    # the middle half of each side: the corner indices (glyphs near the edge) stay out of it
+    t = np.linspace(0.25, 0.75, SIDE_SAMPLES)  # (m,)
+    s = np.arange(-search_px, search_px + 1e-6, 0.5)  # (k,)
+    pts = p0[:, None, :] + t[None, :, None] * (p1 - p0)[:, None, :]  # (4, m, 2)
+    grid = pts[:, :, None, :] + s[None, None, :, None] * n[:, None, None, :]  # (4, m, k, 2)
+    flat = grid.reshape(-1, grid.shape[2], 2).astype(np.float32)  # (4m, k, 2)
+    prof = cv2.remap(gray, flat[..., 0], flat[..., 1], cv2.INTER_LINEAR,
+                     borderMode=cv2.BORDER_REPLICATE).reshape(4, len(t), len(s)).astype(np.float32)  # (4, m, k)
+    grad = np.abs(np.diff(prof, axis=2))  # (4, m, k-1)
+    j = np.argmax(grad, axis=2)  # (4, m)
+    g1 = np.take_along_axis(grad, j[..., None], 2)[..., 0]
+    g0 = np.take_along_axis(grad, np.maximum(j - 1, 0)[..., None], 2)[..., 0]
+    g2 = np.take_along_axis(grad, np.minimum(j + 1, grad.shape[2] - 1)[..., None], 2)[..., 0]
+    ok = (g1 > 6.0) & (j > 0) & (j < grad.shape[2] - 1)  # (4, m)
+    den = g0 - 2 * g1 + g2
+    sub = np.where(np.abs(den) > 1e-6, 0.5 * (g0 - g2) / np.where(np.abs(den) > 1e-6, den, 1.0), 0.0)
+    offset = s[0] + 0.5 * (j + 0.5 + np.clip(sub, -0.5, 0.5))  # (4, m) a diff sits between samples
+    edge_pts = pts + offset[..., None] * n[:, None, :]  # (4, m, 2)
+    lines, locked = [], 0
+    for i in range(4):
+        coarse = _line_through(p0[i] - outward_px * n[i], p1[i] - outward_px * n[i])
+        if i in skip_sides or length[i] < 8 or ok[i].sum() < 0.5 * len(t):
+            lines.append(coarse)
+            continue
+        line, inliers = _robust_line(edge_pts[i][ok[i]])
+        if inliers < 0.4 * len(t):
+            lines.append(coarse)
+            continue
+        locked += 1
+        lines.append(line)
+    corners = []
+    for i in range(4):
+        p = _intersect(lines[i - 1], lines[i])
+        corners.append(quad[i] if p is None else p)
+    out = np.array(corners)
+    if np.max(np.linalg.norm(out - quad, axis=1)) > 3 * search_px + 2:
+        return quad, 0.0
+    return out, locked / 4
+
+
+def _robust_line(pts: np.ndarray) -> tuple:
+    """(homogeneous line, number of inliers) fitted to points, refitting without far points."""
+    for _ in range(2):
+        vx, vy, x0, y0 = cv2.fitLine(pts.astype(np.float32), cv2.DIST_HUBER, 0, 0.01, 0.01).ravel()
+        dist = np.abs((pts - [x0, y0]) @ np.array([-vy, vx]))
+        keep = dist < 0.75
+        if keep.sum() < 5 or keep.all():
+            break
+        pts = pts[keep]
+    return np.array([-vy, vx, vy * x0 - vx * y0], dtype=np.float64), int(keep.sum())
+
+
+def _touches_border(quad: np.ndarray, w: int, h: int, margin: float) -> bool:
+    return bool(np.any(quad[:, 0] < margin) or np.any(quad[:, 1] < margin)
+                or np.any(quad[:, 0] > w - 1 - margin) or np.any(quad[:, 1] > h - 1 - margin))
+
+
+def _side_ratio(quad: np.ndarray) -> float:
+    sides = np.linalg.norm(quad - np.roll(quad, -1, axis=0), axis=1)
+    a, b = (sides[0] + sides[2]) / 2, (sides[1] + sides[3]) / 2
+    return float(min(a, b) / max(a, b, 1e-9))
+
+
+def _quad_iou(a: np.ndarray, b: np.ndarray) -> tuple:
+    """(intersection / union, intersection / smaller area) of two convex quads."""
+    if (a[:, 0].max() < b[:, 0].min() or b[:, 0].max() < a[:, 0].min()
+            or a[:, 1].max() < b[:, 1].min() or b[:, 1].max() < a[:, 1].min()):
+        return 0.0, 0.0
+    inter, _ = cv2.intersectConvexConvex(a.astype(np.float32), b.astype(np.float32))
+    area_a, area_b = _poly_area(a), _poly_area(b)
+    union = area_a + area_b - inter
+    return inter / max(union, 1e-9), inter / max(min(area_a, area_b), 1e-9)
+
+
+def _dedupe(quads: list) -> list:
+    """Keep the best of quads that describe the same card (or a fragment inside another)."""
+    whole = [_poly_area(q.corners_px) for q in quads if q.fill >= GOOD_FILL]
+    if whole:  # a partly filled quad much bigger than a whole card is several cards merged
+        limit = 1.6 * float(np.median(whole))
+        quads = [q for q in quads if q.fill >= GOOD_FILL or _poly_area(q.corners_px) <= limit]
+    ranked = sorted(quads, key=lambda q: -(q.fill + 0.5 * q.edge_support))
+    kept: list[CardQuad] = []
+    for q in ranked:
+        if all(max(_quad_iou(q.corners_px, k.corners_px)[0], _contained(q, k)) < 0.6 for k in kept):
+            kept.append(q)
+    return kept
+
+
+def _contained(q: CardQuad, k: CardQuad) -> float:
+    """How much of the smaller of the two lies inside the other, if q is the smaller."""
+    if _poly_area(q.corners_px) > _poly_area(k.corners_px):
+        return 0.0
+    return _quad_iou(q.corners_px, k.corners_px)[1]
+
+
+def find_card_quads(image_bgr: np.ndarray, h_img_to_table: np.ndarray | None = None,
+                    card_size_mm: tuple[float, float] = (63.0, 88.0)) -> list[CardQuad]:
+    """Every card-like outline in the frame, in full-resolution pixels, unsorted.
+
+    With an image->table homography the known card size is used to reject what is not a
+    card, to split regions of several touching cards and to complete partly hidden ones.
+    """
+    h, w = image_bgr.shape[:2]
+    scale = min(1.0, WORK_LONG_SIDE_PX / max(h, w))
+    small = cv2.resize(image_bgr, (round(w * scale), round(h * scale)), interpolation=cv2.INTER_AREA) \
+        if scale < 1 else image_bgr
+    sh, sw = small.shape[:2]
+    lab = light_chroma(small)  # (sh, sw, 2)
+    masks = _region_masks(lab)
+    ctx = _Context(scale, (sw, sh), (w, h), masks[0], small, lab, _white_cast(lab), h_img_to_table, card_size_mm)
+    coarse: list[CardQuad] = []
+    for mask in masks:
+        # CCOMP: cards inside a white table's region are holes of it, so take every outer boundary
+        contours, hier = cv2.findContours(mask, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
+        if hier is None:
+            continue
+        for cnt, hh in zip(contours, hier[0]):
+            if hh[3] < 0:
+                coarse.extend(_region_candidates(cnt, ctx))
+    if h_img_to_table is not None:
+        coarse.extend(_court_candidates(ctx))
+    gray = cv2.cvtColor(image_bgr, cv2.COLOR_BGR2GRAY)  # full res, for refinement
+    refined = [_refine(q, gray, ctx) for q in _dedupe(coarse)]
+    return _dedupe([q for q in refined if q is not None])
+
+
+@dataclass(frozen=True)
+class _Context:
+    scale: float  # working / full resolution
+    work_size: tuple[int, int]  # (w, h) working px
+    full_size: tuple[int, int]  # (w, h) full px
+    face: np.ndarray  # (h, w) working-scale face mask, for "is this point on a card?"
+    small_bgr: np.ndarray
+    lab: np.ndarray  # (h, w, 2) working-scale lightness and chroma (light_chroma)
+    cast: float  # chroma of the frame's whites (the light's colour cast)
+    h_img_to_table: np.ndarray | None
+    card_size_mm: tuple[float, float]
+
+    def face_test(self, pts_px: np.ndarray) -> np.ndarray:
+        p = np.round(np.asarray(pts_px) * self.scale).astype(int)
+        sw, sh = self.work_size
+        ok = (p[:, 0] >= 0) & (p[:, 0] < sw) & (p[:, 1] >= 0) & (p[:, 1] < sh)
+        out = np.zeros(len(p), bool)
+        out[ok] = self.face[p[ok, 1], p[ok, 0]] > 0
+        return out
+
+
+def _court_candidates(ctx: _Context) -> list[CardQuad]:
+    """Cards seen through a large hole in the face mask: a court picture (centred on the card
+    and aligned with it), or, on a pale table, the card itself ringed by its shadow. There the
+    card's thin white margin is often cut apart by its glyphs' edges, but the hole stands out;
+    the card is the known-size rectangle centred on it (refined onto the edges afterwards)."""
+    from .size_prior import _rect_corners, _to_image, _to_table
+
+    wmm, hmm = ctx.card_size_mm
+    holes = _fill_holes(ctx.face, 0.0) & ~ctx.face
+    contours, _ = cv2.findContours(holes, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    h_inv = np.linalg.inv(ctx.h_img_to_table)
+    out = []
+    for c in contours:
+        if cv2.contourArea(c) < 0.3 * MIN_AREA_FRAC * ctx.work_size[0] * ctx.work_size[1]:
+            continue
+        pts = _to_table(ctx.h_img_to_table, c.reshape(-1, 2).astype(np.float64) / ctx.scale)
+        (cx, cy), (ru, rv), theta = cv2.minAreaRect(pts.astype(np.float32))
+        short, long_ = sorted((ru, rv))
+        if not (0.4 * wmm <= short <= 1.2 * wmm and 0.4 * hmm <= long_ <= 1.2 * hmm):
+            continue
+        t = np.deg2rad(theta)
+        axis_u, axis_v = np.array([np.cos(t), np.sin(t)]), np.array([-np.sin(t), np.cos(t)])
+        half_u, half_v = (wmm / 2, hmm / 2) if ru <= rv else (hmm / 2, wmm / 2)
+        quad = _to_image(h_inv, _rect_corners((cx, cy), axis_u, axis_v, half_u, half_v))
+        out.append(CardQuad(order_clockwise(quad), 0.95, _touches_border(
+            quad, ctx.full_size[0], ctx.full_size[1], 1.0), 0.0))
+    return out
+
+
+def _region_candidates(cnt: np.ndarray, ctx: _Context) -> list[CardQuad]:
+    """Coarse card quads (full-res px, not yet refined) for one region."""
+    sw, sh = ctx.work_size
+    area = cv2.contourArea(cnt)
+    if area < MIN_AREA_FRAC * sh * sw or area > MAX_AREA_FRAC * sh * sw:
+        return []
+    if ctx.h_img_to_table is not None:
+        return _sized_candidates(cnt, ctx)
+    quad = _coarse_quad(cnt, ctx)
+    if quad is not None and quad.fill >= GOOD_FILL:
+        return [quad]
+    pieces = [q for c in _split_region(cnt, ctx.small_bgr)
+              if (q := _coarse_quad(c, ctx)) is not None and q.fill >= GOOD_FILL]
+    if len(pieces) >= 2:
+        return pieces
+    return [quad] if quad is not None else []  # one card with part of it hidden under another
+
+
+def _sized_candidates(cnt: np.ndarray, ctx: _Context) -> list[CardQuad]:
+    from .size_prior import classify_region, table_sides_mm
+
+    cut = _region_cut(cnt, ctx)
+    contour_px = cnt.reshape(-1, 2).astype(np.float64) / ctx.scale
+    sized = classify_region(contour_px, ctx.h_img_to_table, ctx.card_size_mm, ctx.face_test)
+    if sized.kind == "card":
+        quad = _coarse_quad(cnt, ctx)  # the hull's quad follows perspective better than a rectangle
+        if quad is not None:
+            a, b = table_sides_mm(quad.corners_px, ctx.h_img_to_table)
+            wmm, hmm = ctx.card_size_mm
+            if abs(a / wmm - 1) < 0.15 and abs(b / hmm - 1) < 0.15:
+                return [quad]
+        q = order_clockwise(sized.quads_px[0])
+        return [CardQuad(q, _coverage(q, contour_px), cut, 0.0)]
+    if sized.kind == "grid":
+        # touching cards are not hidden, but a grid cell only partly covered is no card
+        return [CardQuad(order_clockwise(q), 1.0, cut, 0.0) for q in sized.quads_px
+                if _coverage(q, contour_px) > 0.85]
+    if sized.kind == "partial":
+        q = order_clockwise(sized.quads_px[0])
+        visible = cv2.contourArea(contour_px.astype(np.float32)) / max(_poly_area(q), 1e-9)
+        return [CardQuad(q, float(min(visible, 0.9)), cut, 0.0)]
+    # an irregular region (cards overlapping at odd angles): try watershed pieces by size
+    out = []
+    for c in _split_region(cnt, ctx.small_bgr):
+        piece_px = c.reshape(-1, 2).astype(np.float64) / ctx.scale
+        if cv2.contourArea(c) < MIN_AREA_FRAC * ctx.work_size[0] * ctx.work_size[1]:
+            continue
+        sub = classify_region(piece_px, ctx.h_img_to_table, ctx.card_size_mm, ctx.face_test)
+        if sub.kind in ("card", "partial"):
+            fill = 1.0 if sub.kind == "card" else 0.85
+            out.append(CardQuad(order_clockwise(sub.quads_px[0]), fill, _region_cut(c, ctx), 0.0))
+    return out
+
+
+def _coverage(quad_px: np.ndarray, contour_px: np.ndarray) -> float:
+    """Share of a quad (sampled on a 7 x 7 grid inside it) that lies within a region contour."""
+    t = (np.arange(7) + 0.5) / 7
+    a, b, c, d = quad_px
+    u, v = np.meshgrid(t, t)
+    pts = ((1 - u)[..., None] * (1 - v)[..., None] * a + u[..., None] * (1 - v)[..., None] * b
+           + u[..., None] * v[..., None] * c + (1 - u)[..., None] * v[..., None] * d).reshape(-1, 2)
+    region = contour_px.astype(np.float32).reshape(-1, 1, 2)
+    inside = [cv2.pointPolygonTest(region, (float(x), float(y)), False) >= 0 for x, y in pts]
+    return float(np.mean(inside))
+
+
+def _region_cut(cnt: np.ndarray, ctx: _Context) -> bool:
+    sw, sh = ctx.work_size
+    x, y, bw, bh = cv2.boundingRect(cnt)
+    return x <= 1 or y <= 1 or x + bw >= sw - 1 or y + bh >= sh - 1
+
+
+def _coarse_quad(cnt: np.ndarray, ctx: _Context) -> CardQuad | None:
+    """The hull quad of a region (full-res px) with its fill, or None if it is no card shape."""
+    quad = _quad_from_hull(cv2.convexHull(cnt))
+    if quad is None:
+        return None
+    # the region lost about 1.5 working px to the dilated edges all round: allow for it
+    qarea = _poly_area(quad) - 1.5 * cv2.arcLength(quad.astype(np.float32), True)
+    fill = min(cv2.contourArea(cnt) / max(qarea, 1e-9), 1.0)
+    if fill < MIN_FILL or _side_ratio(quad) < MIN_SIDE_RATIO:
+        return None
+    return CardQuad(order_clockwise(quad) / ctx.scale, float(fill), _region_cut(cnt, ctx), 0.0)
+
+
+def _refine(q: CardQuad, gray: np.ndarray, ctx: _Context) -> CardQuad | None:
+    """Snap a coarse quad onto the image edges; None when the result is no believable card."""
+    w, h = ctx.full_size
+    scale = ctx.scale
+    quad = q.corners_px
+    skip = tuple(i for i in range(4) if q.cut and _touches_border(
+        np.array([quad[i], quad[(i + 1) % 4]]), w, h, 3.0 / scale))
+    # the region sits about 2 working px inside the true edge: search past that, then finely
+    refined, _ = refine_quad(gray, quad, 3.0 / scale + 2.0, 2.0 / scale, skip)
+    refined, support = refine_quad(gray, refined, 2.0, 0.0, skip)
+    cut = q.cut or _touches_border(refined, w, h, 1.0)
+    out = CardQuad(order_clockwise(refined), q.fill, cut, support)
+    if ctx.h_img_to_table is not None:
+        from .size_prior import table_sides_mm
+
+        a, b = table_sides_mm(out.corners_px, ctx.h_img_to_table)
+        wmm, hmm = ctx.card_size_mm
+        if not cut and (abs(a / wmm - 1) > 0.2 or abs(b / hmm - 1) > 0.2):
+            return None
+    # a card has straight edges: an imperfect region must sit on at least two, a grid cell
+    # (touching cards, whose shared sides can be faint) on one
+    if q.fill < GOOD_FILL and support < 0.5 or support < 0.25 and not cut and q.fill < 0.97:
+        return None
+    if not _margin_is_card(out.corners_px, ctx, support):
+        return None
+    return out
+
+
+def _margin_is_card(quad_px: np.ndarray, ctx: _Context, support: float) -> bool:
+    """A card's white margin is grey (low chroma) and, unless its edges are sharp, brighter
+    than what lies just outside it (paper, sticky notes and table patches fail this)."""
+    q = np.asarray(quad_px) * ctx.scale
+    centre = q.mean(axis=0)
+    t = np.linspace(0.15, 0.85, 9)
+    band_in, band_out = [], []
+    for i in range(4):
+        p0, p1 = q[i], q[(i + 1) % 4]
+        pts = p0 + np.outer(t, p1 - p0)  # (9, 2)
+        band_in.append(pts + 0.06 * (centre - pts))
+        band_out.append(pts - 0.05 * (centre - pts))
+    sw, sh = ctx.work_size
+    lab = ctx.lab
+
+    def sample(pts):
+        p = np.round(np.vstack(pts)).astype(int)
+        p[:, 0] = np.clip(p[:, 0], 0, sw - 1)
+        p[:, 1] = np.clip(p[:, 1], 0, sh - 1)
+        return lab[p[:, 1], p[:, 0]].astype(np.float32)  # (N, 2)
+
+    inner, outer = sample(band_in), sample(band_out)
+    if np.median(inner[:, 1]) > ctx.cast + 30:
+        return False
+    contrast = float(np.median(inner[:, 0]) - np.median(outer[:, 0]))
+    return support >= 0.5 or contrast > 10
+
+
+def _split_region(cnt: np.ndarray, small_bgr: np.ndarray) -> list:
+    """Contours of the pieces of a region that looks like several touching cards.
+
+    The region's distance transform is cut at rising levels until it falls apart into two or
+    more cores; a watershed on the image, seeded with the cores, then draws the borders
+    between them along the image gradient (the touching edges).
+    """
+    x, y, bw, bh = cv2.boundingRect(cnt)
+    pad = 3
+    x0, y0 = max(x - pad, 0), max(y - pad, 0)
+    x1, y1 = min(x + bw + pad, small_bgr.shape[1]), min(y + bh + pad, small_bgr.shape[0])
+    region = np.zeros((y1 - y0, x1 - x0), np.uint8)
+    cv2.drawContours(region, [cnt - [x0, y0]], -1, 255, thickness=cv2.FILLED, offset=(0, 0))
+    dist = cv2.distanceTransform(region, cv2.DIST_L2, 3)  # (bh', bw') float32
+    peak = float(dist.max())
+    min_core = 0.02 * cv2.contourArea(cnt)
+    for level in (0.35, 0.5, 0.65, 0.8):
+        cores = (dist > level * peak).astype(np.uint8)
+        n, labels, stats, _ = cv2.connectedComponentsWithStats(cores)
+        big = [i for i in range(1, n) if stats[i, cv2.CC_STAT_AREA] >= min_core]
+        if len(big) < 2:
+            continue
+        markers = np.zeros(region.shape, np.int32)
+        for k, i in enumerate(big, start=1):
+            markers[labels == i] = k
+        markers[region == 0] = len(big) + 1  # outside the region: its own basin
+        crop = np.ascontiguousarray(small_bgr[y0:y1, x0:x1])
+        cv2.watershed(crop, markers)
+        out = []
+        for k in range(1, len(big) + 1):
+            piece = ((markers == k) * 255).astype(np.uint8)
+            cs, _ = cv2.findContours(piece, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+            if cs:
+                out.append(max(cs, key=cv2.contourArea) + [x0, y0])
+        return out
+    return []
+
+

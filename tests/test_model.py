@@ -1,0 +1,142 @@
+"""Rasteriser, Lang-UNet shapes, attention masking, soft-argmax, checkpoints."""
+
+import math
+
+import pytest
+import torch
+
+from cardbot.model.checkpoint import WeightsError, load_model, make_checkpoint, read_checkpoint, save_checkpoint
+from cardbot.model.grid import Grid, SceneObject, rasterise, scene_tensors
+from cardbot.model.lang_unet import LangUNet, LangUNetConfig
+from cardbot.language import Vocabulary
+from cardbot.errors import CardbotError
+
+
+def _one_hot(k, n=4):
+    return tuple(1.0 if i == k else 0.0 for i in range(n))
+
+
+def test_grid_centres_and_orientation():
+    g = Grid(13, 13, 1 / 6)
+    assert torch.allclose(g.centres_x()[[0, 6, 12]], torch.tensor([-1.0, 0.0, 1.0]))
+    assert torch.allclose(g.centres_y()[[0, 12]], torch.tensor([1.0, -1.0]))  # row 0 is the top
+    row, col = g.cell_of(torch.tensor([[1.0, 1.0], [-1.0, -0.9], [5.0, -5.0]]))
+    assert row.tolist() == [0, 11, 12] and col.tolist() == [12, 0, 12]  # far points clamp
+
+
+def test_rasterise_identity_size_and_offset():
+    g = Grid(13, 13, 1 / 6)
+    objs = [SceneObject((0.5, 0.5), _one_hot(2), 0.15, "a"), SceneObject((-1 / 6 + 0.04, 0.0), _one_hot(0), 0.3)]
+    x, s, f = rasterise(g, scene_tensors([objs], 4))
+    assert x.shape == (1, 4, 13, 13) and s.shape == (1, 1, 13, 13) and f.shape == (1, 2, 13, 13)
+    assert x[0, 2, 3, 9] == 1 and x.sum() == 2  # (0.5, 0.5): row 6 - 3, col 6 + 3
+    assert s[0, 0, 3, 9] == pytest.approx(0.15) and s[0, 0, 6, 5] == pytest.approx(0.3)
+    assert f[0, 0, 6, 5] == pytest.approx(0.04 / (1 / 12))  # sub-cell x offset in half-cells
+    assert f[0, 1, 6, 5] == pytest.approx(0.0)
+    assert f[0, :, 3, 9].abs().max() < 1e-5
+
+
+def test_rasterise_ignores_padding_objects():
+    g = Grid(5, 5, 0.5)
+    scenes = [[SceneObject((0, 0), _one_hot(1), 1.0)], [SceneObject((0.5, 0), _one_hot(0), 1.0)] * 3]
+    x, s, _ = rasterise(g, scene_tensors(scenes, 4))
+    assert x[0].sum() == 1 and s[0].sum() == 1  # the first scene's two padding slots add nothing
+    assert x[1, 0, 2, 3] == 3  # objects sharing a cell add up
+
+
+def test_scene_tensors_checks_identity_length():
+    with pytest.raises(ValueError, match="identity channels"):
+        scene_tensors([[SceneObject((0, 0), (1.0, 0.0), 1.0, "x")]], 4)
+
+
+def _inputs(c, b=3, t=7):
+    torch.manual_seed(0)
+    tokens = torch.randint(2, c.vocab_size, (b, t))
+    mask = torch.ones(b, t, dtype=torch.bool)
+    mask[1, 4:] = False
+    tokens[1, 4:] = 0
+    objs = [[SceneObject((torch.rand(1).item() * 2 - 1, torch.rand(1).item() * 2 - 1), _one_hot(k % 20, 20), 0.15)
+             for k in range(20)] for _ in range(b)]
+    x, s, f = rasterise(c.grid(), scene_tensors(objs, 20))
+    return tokens, mask, x, s, f
+
+
+@pytest.mark.parametrize("flags", [dict(), dict(offset_channels=False, refine="none", full_res_head=False),
+                                   dict(refine="learned"), dict(grid_width=25, grid_height=25, grid_cell=1 / 12)])
+def test_shapes(flags):
+    c = LangUNetConfig(vocab_size=50, channels=8, embed_dim=8, lstm_hidden=8, **flags)
+    out = LangUNet(c).eval()(*_inputs(c))
+    h, w = c.grid_height, c.grid_width
+    assert out.start.shape == out.end.shape == (3, 2)
+    assert out.attention.shape == (3, 4, 7)
+    assert out.heat_start.shape == out.heat_end.shape == (3, h, w)
+    assert torch.allclose(out.heat_start.sum((1, 2)), torch.ones(3))
+    assert torch.allclose(out.attention.sum(-1), torch.ones(3, 4))
+
+
+def test_attention_is_zero_on_padding_and_padding_changes_nothing():
+    c = LangUNetConfig(vocab_size=50, channels=8, embed_dim=8, lstm_hidden=8)
+    m = LangUNet(c).eval()
+    tokens, mask, x, s, f = _inputs(c)
+    out = m(tokens, mask, x, s, f)
+    assert (out.attention[1, :, 4:] == 0).all()
+    longer = torch.cat([tokens, torch.zeros(3, 5, dtype=torch.long)], 1)
+    out2 = m(longer, torch.cat([mask, torch.zeros(3, 5, dtype=torch.bool)], 1), x, s, f)
+    assert torch.allclose(out.start, out2.start, atol=1e-5) and torch.allclose(out.end, out2.end, atol=1e-5)
+
+
+def test_soft_argmax_with_exact_refine_returns_the_object_centre():
+    """Force the start map to 60 * U1 with e~1 selecting block 4: the start is block 4's centre."""
+    c = LangUNetConfig(vocab_size=50, channels=8, embed_dim=8, lstm_hidden=8, full_res_head=False)
+    m = LangUNet(c).eval()
+    with torch.no_grad():
+        m.select_start.weight.zero_()
+        m.select_start.bias.copy_(torch.tensor(_one_hot(4, 20)))
+        m.out.weight.zero_()
+        m.out.bias.zero_()
+        m.out.weight[0, c.channels + 0] = 60.0  # map 0 <- U1
+    tokens, mask, x, s, f = _inputs(c)
+    out = m(tokens, mask, x, s, f)
+    row, col = torch.nonzero(x[0, 4])[0]
+    centre = torch.tensor([c.grid().centres_x()[col], c.grid().centres_y()[row]])
+    pos = centre + f[0, :, row, col] * c.grid_cell / 2
+    assert torch.allclose(out.start[0], pos, atol=1e-4)
+
+
+def test_checkpoint_round_trip(tmp_path):
+    c = LangUNetConfig(vocab_size=5, channels=8, embed_dim=8, lstm_hidden=8)
+    m = LangUNet(c).eval()
+    vocab = Vocabulary(("<pad>", "<unk>", "move", "block", "6"))
+    path = tmp_path / "w.pt"
+    save_checkpoint(make_checkpoint(m, vocab, dev_metrics={"start": {"ta": 0.5}}, data={"train_sha256": "ab"}), path)
+    raw = torch.load(path, weights_only=True)  # plain types only
+    assert raw["grid"]["width"] == 13 and raw["frame"].startswith("board")
+    loaded = load_model(path)
+    assert loaded.vocab == vocab and loaded.model.config == c
+    assert loaded.meta["dev_metrics"]["start"]["ta"] == 0.5
+    inputs = _inputs(c, t=4)
+    inputs = (inputs[0] % 5,) + inputs[1:]
+    assert torch.equal(loaded.model(*inputs).end, m(*inputs).end)
+
+
+@pytest.mark.parametrize("content", [b"", b"garbage", None])
+def test_bad_weights_file_gives_one_line_error(tmp_path, content):
+    path = tmp_path / "bad.pt"
+    if content is None:
+        torch.save({"format": "something-else"}, path)
+    else:
+        path.write_bytes(content)
+    with pytest.raises(WeightsError) as e:
+        load_model(path)
+    assert isinstance(e.value, CardbotError) and "\n" not in str(e.value) and str(path) in str(e.value)
+    with pytest.raises(WeightsError, match="not found"):
+        read_checkpoint(tmp_path / "missing.pt")
+
+
+def test_mismatched_state_dict_is_a_weights_error(tmp_path):
+    c = LangUNetConfig(vocab_size=5, channels=8, embed_dim=8, lstm_hidden=8)
+    ckpt = make_checkpoint(LangUNet(c), Vocabulary(("<pad>", "<unk>", "a", "b", "c")))
+    ckpt["model_config"]["channels"] = 16
+    save_checkpoint(ckpt, tmp_path / "w.pt")
+    with pytest.raises(WeightsError, match="does not match"):
+        load_model(tmp_path / "w.pt")

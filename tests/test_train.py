@@ -1,0 +1,131 @@
+"""Training: it learns, it resumes bit for bit, checkpoints describe themselves, DDP runs."""
+
+import gzip
+import json
+import os
+import random
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from cardbot.data.blocks import load_blocks
+from cardbot.model.checkpoint import load_model
+from cardbot.training.augment import AugmentConfig, Augmenter
+from cardbot.training.encode import encode
+from cardbot.training.loop import TrainConfig, build_vocab, paths_for, train
+
+REPO = Path(__file__).resolve().parent.parent
+_DIRS = {"left of": (-1, 0), "right of": (1, 0), "above": (0, 1), "below": (0, -1)}
+
+
+def _world(rng: random.Random, n_groups: int) -> dict:
+    """20 blocks on distinct cells of the 1/6 lattice; each group moves one next to another."""
+    cells = rng.sample([(i, j) for i in range(-5, 6) for j in range(-5, 6)], 20)
+    state = [[i / 6 + rng.uniform(-0.03, 0.03), 0.1, j / 6 + rng.uniform(-0.03, 0.03)] for i, j in cells]
+    states, notes = [state], []
+    for _ in range(n_groups):
+        mover, anchor = rng.sample(range(20), 2)
+        word, (dx, dy) = rng.choice(list(_DIRS.items()))
+        after = [list(b) for b in state]
+        after[mover] = [state[anchor][0] + dx / 6, 0.1, state[anchor][2] + dy / 6]
+        states.append(after)
+        sentences = [f"move block {mover + 1} {word} block {anchor + 1}",
+                     f"put the {mover + 1} block {word} the {anchor + 1}"]
+        notes.append({"type": "A0", "start": 0, "finish": len(states) - 1, "notes": sentences, "users": []})
+    return {"decoration": "digit", "side_length": 0.1524, "states": states, "notes": notes}
+
+
+def make_files(tmp_path: Path, n_train: int = 6, n_dev: int = 2, seed: int = 0) -> tuple[Path, Path]:
+    rng = random.Random(seed)
+    paths = []
+    for name, n in (("trainset.json.gz", n_train), ("devset.json.gz", n_dev)):
+        with gzip.open(tmp_path / name, "wt") as f:
+            for _ in range(n):
+                f.write(json.dumps(_world(rng, 10)) + "\n")
+        paths.append(tmp_path / name)
+    return paths[0], paths[1]
+
+
+def tiny_config(**kw) -> TrainConfig:
+    base = dict(epochs=3, batch_size=16, lr=3e-3, ce_weight=1.0, seed=1, threads=1,
+                model=dict(channels=8, embed_dim=16, lstm_hidden=16))
+    return TrainConfig(**{**base, **kw})
+
+
+@pytest.mark.slow
+def test_short_run_learns(tmp_path):
+    train_file, dev_file = make_files(tmp_path, n_train=10)
+    tr, dev = load_blocks(train_file), load_blocks(dev_file)
+    r = train(tr, dev, tmp_path / "m.pt", tiny_config(epochs=12, lr=1e-2, warmup_epochs=0.0), progress=False)
+    losses = [h["loss"] for h in r["history"]]
+    assert losses[-1] < 0.6 * losses[0]
+    best = max(h["dev"]["start"]["ta"] for h in r["history"])
+    assert best > 0.3  # chance is ~1/20 blocks; the start block is named in every sentence
+
+
+def test_checkpoint_describes_itself_and_resume_is_exact(tmp_path):
+    train_file, dev_file = make_files(tmp_path, n_train=3, n_dev=1)
+    tr, dev = load_blocks(train_file), load_blocks(dev_file)
+    straight = tmp_path / "a" / "m.pt"
+    train(tr, dev, straight, tiny_config(epochs=2), data_meta={"train_sha256": "x"}, progress=False)
+    split = tmp_path / "b" / "m.pt"
+    train(tr, dev, split, tiny_config(epochs=1), progress=False)
+    r = train(tr, dev, split, tiny_config(epochs=2), resume=True, progress=False)
+    assert [h["epoch"] for h in r["history"]] == [1, 2]
+    a = torch.load(paths_for(straight)[1], weights_only=True)
+    b = torch.load(paths_for(split)[1], weights_only=True)
+    for k in a["state_dict"]:
+        assert torch.equal(a["state_dict"][k], b["state_dict"][k]), k
+    loaded = load_model(straight)
+    for key in ("model_config", "grid", "frame", "data", "dev_metrics", "git_commit", "train_config"):
+        assert key in loaded.meta, key
+    assert loaded.meta["data"]["train_sha256"] == "x" and loaded.meta["data"]["n_train"] == len(tr)
+
+
+def test_renumbering_keeps_the_labels_true(tmp_path):
+    """After renumbering, the token after 'move block' still names the block at the start label."""
+    train_file, _ = make_files(tmp_path, n_train=2)
+    ex = load_blocks(train_file)
+    vocab = build_vocab(ex, 20)
+    data, _ = encode(ex, vocab, 20)
+    aug = Augmenter(vocab, 20, AugmentConfig(renumber=True, mirror_x=True, mirror_y=True))
+    out = aug(data, torch.Generator().manual_seed(3))
+    changed = 0
+    for i in range(len(data)):
+        words = [vocab.words[t] for t in out.tokens[i] if t != 0]
+        if words[0] != "move":
+            continue
+        mover = int(words[2])
+        k = int(out.scene.identities[i, :, mover - 1].argmax())  # the object now carrying that number
+        assert torch.allclose(out.scene.positions[i, k], out.start[i])
+        anchor = int(words[-1])
+        a = int(out.scene.identities[i, :, anchor - 1].argmax())
+        step = (out.end[i] - out.scene.positions[i, a]) * 6
+        direction = " ".join(words[3:-2])
+        expected = {"left of": (-1, 0), "right of": (1, 0), "above": (0, 1), "below": (0, -1)}[direction]
+        assert torch.allclose(step, torch.tensor(expected, dtype=torch.float32), atol=0.2)
+        changed += int(mover != int(vocab.words[data.tokens[i, 2]]))
+    assert changed > 0
+
+
+@pytest.mark.slow
+def test_torchrun_ddp_two_cpu_processes(tmp_path):
+    train_file, _ = make_files(tmp_path, n_train=2, n_dev=1)
+    script = tmp_path / "run.py"
+    script.write_text(
+        "import typer\nfrom cardbot.cli import train_cmd\napp = typer.Typer()\n"
+        "app.command('noop')(lambda: None)\ntrain_cmd.register(app)\napp()\n")
+    out = tmp_path / "ddp.pt"
+    env = {**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1"}
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2", str(script),
+           "train", "blocks", "--data", str(tmp_path), "--epochs", "2", "--out", str(out),
+           "--set", "batch_size=8", "--set", "model.channels=8", "--set", "model.embed_dim=8",
+           "--set", "model.lstm_hidden=8"]
+    r = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=170, cwd=tmp_path)
+    assert r.returncode == 0, r.stderr[-2000:]
+    ckpt = torch.load(paths_for(out)[1], weights_only=True)
+    assert ckpt["world_size"] == 2 and ckpt["epoch"] == 2
+    assert len(ckpt["data"]["train_sha256"]) == 64
