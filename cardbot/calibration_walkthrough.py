@@ -56,7 +56,7 @@ class WalkthroughOptions:
     table_z_mm: Optional[float] = None  # known table height (arm z); None = measure it with the cup
     hover_mm: float = 15.0  # cup height above the table while the card is placed
     hover_z_mm: float = -20.0  # cup height (arm z) over the points while the table height is unknown
-    park_mm: tuple[float, float, float] = (200.0, 0.0, 50.0)  # where the arm waits while the camera looks
+    park_mm: tuple[float, float, float] = (250.0, 0.0, 30.0)  # where the arm waits while the camera looks
     redo_mm: float = 3.0  # a point this far off the fit is flagged for redo
     max_rms_mm: float = DEFAULT_MAX_RMS_MM
     card_size_mm: tuple[float, float] = (63.0, 88.0)
@@ -280,8 +280,8 @@ class Walkthrough:
             return ""
         if self.helper.cup_touches_table(tolerance_mm=0.3):
             return "t"
-        if self.helper.cup_touches_table(tolerance_mm=step + 0.3):
-            return "f"
+        if step > 0.25 and self.helper.cup_touches_table(tolerance_mm=step + 0.3):
+            return "f"  # the next step would go through the card: step more finely
         return ""
 
     # ---- step 4: fit, flag, redo ----

@@ -45,9 +45,7 @@ def point_metrics(pred: torch.Tensor, gold: torch.Tensor, tol: float = TOLERANCE
 
 @torch.no_grad()
 def predict_encoded(model: LangUNet, data, batch_size: int = 256) -> tuple[torch.Tensor, torch.Tensor]:
-    """Start and end (N, 2) for an EncodedSet, in order."""
-    from .training.encode import EncodedSet  # noqa: F401  (type only)
-
+    """Start and end (N, 2) for an EncodedSet (cardbot.training.encode), in order."""
     was_training = model.training
     model.eval()
     grid = model.config.grid()

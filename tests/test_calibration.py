@@ -113,3 +113,109 @@ def test_noise_alone_excludes_nothing(seed):
     samples = _samples(h, w2a, GRID, noise_px=0.3, rng=np.random.default_rng(seed))
     cal = compute_calibration(samples, name="t", camera="sim", frame_size_px=(1280, 720), table_z_mm=-60.0)
     assert cal.excluded == () and cal.rms_mm < 1.0
+
+
+# ---- lens intrinsics, RMS limit, resolution (issue 6) ----
+
+from cardbot.calibration import (DEFAULT_MAX_RMS_MM, check_rms, resolve_calibration,  # noqa: E402
+                                 virtual_tabletop_calibration_path)
+from cardbot.config import Settings  # noqa: E402
+from cardbot.intrinsics import Intrinsics  # noqa: E402
+
+
+def _lens_world(seed=2):
+    """A distorting camera (k1 = -0.1) as Intrinsics, and the samples it would give (raw px)."""
+    camera = random_camera(seed, max_tilt_deg=25.0)
+    from dataclasses import replace
+    camera = replace(camera, k1=-0.1, k2=0.0)
+    intr = Intrinsics(camera.intrinsics(), np.array([camera.k1, camera.k2, 0, 0, 0.0]), (1280, 720), 0.1, 12)
+    return camera, intr
+
+
+def test_intrinsics_remove_lens_distortion_from_the_fit():
+    camera, intr = _lens_world()
+    _, w2a = _world()
+    grid = np.array([[x, y] for x in (-200, 0, 200) for y in (-100, 100.0)])
+    raw_px = camera.table_to_image(grid)  # distorted, as the detector sees it
+    samples = [Sample(tuple(p), (a[0], a[1], -45.0)) for p, a in zip(raw_px, w2a(grid))]
+    probes = np.random.default_rng(4).uniform([-200, -100], [200, 100], (200, 2))
+    with_lens = compute_calibration(samples, name="l", camera="0", frame_size_px=(1280, 720), table_z_mm=-45,
+                                    intrinsics=intr)
+    without = compute_calibration(samples, name="n", camera="0", frame_size_px=(1280, 720), table_z_mm=-45)
+    err_lens = np.abs(with_lens.px_to_arm_mm(camera.table_to_image(probes)) - w2a(probes)).max()
+    err_none = np.abs(without.px_to_arm_mm(camera.table_to_image(probes)) - w2a(probes)).max()
+    assert err_lens < 0.05 < 1.0 < err_none
+    # table -> px goes back through the lens model
+    assert np.allclose(with_lens.table_to_px(with_lens.px_to_table(raw_px)), raw_px, atol=1e-6)
+
+
+def test_intrinsics_of_another_frame_size_refused():
+    _, intr = _lens_world()
+    h, w2a = _world()
+    with pytest.raises(CalibrationError, match="frame size"):
+        compute_calibration(_samples(h, w2a, GRID), name="t", camera="0", frame_size_px=(640, 360),
+                            table_z_mm=-60.0, intrinsics=intr)
+
+
+def test_lens_round_trip_in_the_file(tmp_path):
+    camera, intr = _lens_world()
+    h, w2a = _world()
+    cal = compute_calibration(_samples(h, w2a, GRID), name="lens", camera="0", frame_size_px=(1280, 720),
+                              table_z_mm=-60.0, intrinsics=intr)
+    again = load_calibration(save_calibration(cal, tmp_path))
+    assert np.allclose(again.intrinsics.camera_matrix, intr.camera_matrix)
+    assert np.allclose(again.intrinsics.dist_coeffs, intr.dist_coeffs)
+    px = [[100.0, 80.0], [1200.0, 650.0]]
+    assert np.allclose(again.px_to_table(px), cal.px_to_table(px))
+
+
+def test_version_1_files_still_load(tmp_path):
+    h, w2a = _world()
+    data = compute_calibration(_samples(h, w2a, GRID), name="old", camera="0", frame_size_px=(1280, 720),
+                               table_z_mm=-60.0).to_json()
+    data["format"] = 1
+    del data["intrinsics"], data["card_pitch_mm"]
+    (tmp_path / "old.json").write_text(json.dumps(data))
+    assert load_calibration(tmp_path / "old.json").intrinsics is None
+
+
+def test_rms_limit_refuses_with_the_reason():
+    h, w2a = _world(1)
+    samples = _samples(h, w2a, GRID, noise_px=4.0, rng=np.random.default_rng(2))
+    cal = compute_calibration(samples, name="t", camera="0", frame_size_px=(1280, 720), table_z_mm=-60.0)
+    assert cal.rms_mm > 0.5
+    assert check_rms(cal, cal.rms_mm + 0.01) is cal
+    with pytest.raises(CalibrationError, match=r"not saved: the RMS residual .* exceeds the limit 0\.50 mm"):
+        check_rms(cal, 0.5)
+    assert DEFAULT_MAX_RMS_MM == 2.0
+
+
+@pytest.mark.parametrize("points", [[[0, 0], [100, 0], [0, 100]], [[5, 5]] * 5])
+def test_too_few_or_coincident_points_refused(points):
+    h, w2a = _world()
+    with pytest.raises(DegenerateGeometry):
+        compute_calibration(_samples(h, w2a, np.array(points, float)), name="t", camera="sim",
+                            frame_size_px=(1280, 720), table_z_mm=-60.0)
+
+
+def test_resolve_calibration_order(tmp_path, isolated_home):
+    h, w2a = _world()
+    cal, note = resolve_calibration(Settings(), "0")
+    assert cal is None and "no calibration" in note and "cardbot calibrate" in note
+    made = compute_calibration(_samples(h, w2a, GRID), name="desk", camera="0", frame_size_px=(1280, 720),
+                               table_z_mm=-60.0)
+    save_calibration(made)  # into the data directory
+    (isolated_home / "calibration" / "camera-0.intrinsics.json").write_text("{}")  # not a calibration
+    cal, note = resolve_calibration(Settings(), "1")
+    assert cal.name == "desk" and "newest" in note and "camera '0'" in note
+    other = save_calibration(compute_calibration(_samples(h, w2a, GRID), name="other", camera="0",
+                                                 frame_size_px=(1280, 720), table_z_mm=-60.0), tmp_path)
+    cal, note = resolve_calibration(Settings(calibration=str(other)), "0")
+    assert cal.name == "other" and "setting" in note
+    broken = tmp_path / "broken.json"
+    broken.write_text("{")
+    with pytest.raises(CalibrationError, match="corrupt"):
+        resolve_calibration(Settings(calibration=str(broken)), "0")
+    if virtual_tabletop_calibration_path().is_file():
+        cal, note = resolve_calibration(Settings(), "sim:4")
+        assert cal.name == "virtual-tabletop" and "virtual tabletop" in note

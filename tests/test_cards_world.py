@@ -125,7 +125,8 @@ def test_worked_labels_follow_the_written_conventions():
     from cardbot.data.cards_world import Intent, Target
     from cardbot.data.scenes import PlacedCard
     cards = (PlacedCard("5h", 0.0, 0.0), PlacedCard("9s", 0.5, 0.0), PlacedCard("Kd", -0.5, 0.5))
-    five, nine, king = Ref("rank", rank="5"), Ref("code", rank="9", suit="s"), Ref("rank_colour", rank="K", colour="red")
+    five, nine = Ref("rank", rank="5"), Ref("code", rank="9", suit="s")
+    king = Ref("rank_colour", rank="K", colour="red")
     assert label(Intent(king, Target("rel", "left", 1.0, anchor=five)), cards)[1] == (-1 / 6, 0.0)
     assert label(Intent(king, Target("rel", "below", 1.5, anchor=nine)), cards)[1] == (0.5, -0.25)
     assert label(Intent(king, Target("rel", "above_right", 1.0, anchor=five)), cards)[1] == (1 / 6, 1 / 6)

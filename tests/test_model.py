@@ -140,3 +140,20 @@ def test_mismatched_state_dict_is_a_weights_error(tmp_path):
     save_checkpoint(ckpt, tmp_path / "w.pt")
     with pytest.raises(WeightsError, match="does not match"):
         load_model(tmp_path / "w.pt")
+
+
+def test_mirror_averaging_is_mirror_equivariant():
+    """With tta_mirror, the prediction for the mirrored scene and sentence is the mirrored prediction."""
+    c = LangUNetConfig(vocab_size=50, channels=8, embed_dim=8, lstm_hidden=8, tta_mirror=True)
+    m = LangUNet(c).eval()
+    swap = torch.arange(50)
+    swap[[10, 11]] = torch.tensor([11, 10])  # "left" <-> "right"
+    m.swap_x.copy_(swap)
+    tokens, mask, x, s, f = _inputs(c)
+    out = m(tokens, mask, x, s, f)
+    ff = f.flip(-1).clone()
+    ff[:, 0] = -ff[:, 0]
+    mirrored = m(swap[tokens], mask, x.flip(-1), s.flip(-1), ff)
+    flip = torch.tensor([-1.0, 1.0])
+    assert torch.allclose(mirrored.start, out.start * flip, atol=1e-4)
+    assert torch.allclose(mirrored.end, out.end * flip, atol=1e-4)

@@ -282,3 +282,60 @@ def test_virtual_tabletop_moves_cards_and_refreshes_noise():
     np.testing.assert_allclose(moved[-1].center_px, table.camera.table_to_image(np.zeros((1, 2)))[0])
     with pytest.raises(SceneError):
         table.move("Xx", (0, 0), 0)
+
+
+def test_shadows_fall_on_lower_cards_not_on_upper_ones():
+    shadow = ShadowStyle(direction_deg=0.0, length_per_mm=4.0, softness_mm=0.5, strength=0.6)  # long, to the right
+    cam = default_camera().sharp()
+    base = dict(table=DARK, lighting=Lighting(), shadow=shadow, card_lift_mm=1.5)
+    left, right = CardPlacement("2c", (-30.0, 0.0), 0.0), CardPlacement("3c", (30.0, 0.0), 0.0)  # 3 mm overlap
+    probe = cam.table_to_image(np.array([[4.5, 15.0]]))[0]  # plain paper of the right card, 3 mm from the left card
+    u, v = int(round(probe[0])), int(round(probe[1]))
+    # left card on top: its shadow (6 mm to the right of its edge) darkens the right card below it
+    under = render(Scene((right, left), **base), cam).image_bgr[v, u].astype(int)
+    # right card on top: the left card's shadow would fall there, but the right card lies above it
+    over = render(Scene((left, right), **base), cam).image_bgr[v, u].astype(int)
+    alone = render(Scene((right,), **base), cam).image_bgr[v, u].astype(int)
+    assert np.abs(over - alone).max() <= 2
+    assert (alone - under).min() > 40
+
+
+def test_close_up_cameras_get_fewer_cards_all_in_frame():
+    for seed in range(4):
+        cam = random_camera(seed, zoom_range=(2.5, 3.0), max_tilt_deg=35.0)
+        scene = random_scene(seed, layout="random", camera=cam, cut_probability=0.0)
+        truth = compute_truth(scene, cam)
+        assert 1 <= len(truth) <= 8 and not any(t.cut for t in truth)
+        assert min(cam.px_per_mm_at(t.center_mm) for t in truth) > 2.5  # cards fill more of the frame
+
+
+def test_render_is_the_same_in_another_process():
+    """Catches anything seeded from per-process state (such as Python's salted str hashes)."""
+    import hashlib
+    import subprocess
+    import sys
+    from pathlib import Path
+    code = ("import hashlib; from cardbot.sim.tabletop import random_camera, random_scene, render; "
+            "c = random_camera(9); r = render(random_scene(9, layout='random', camera=c), c, 9); "
+            "print(hashlib.md5(r.image_bgr.tobytes()).hexdigest())")
+    root = Path(__file__).resolve().parent.parent
+    out = subprocess.run([sys.executable, "-c", code], cwd=root, capture_output=True, text=True, check=True,
+                         env={"PYTHONPATH": str(root), "PYTHONHASHSEED": "12345", "PATH": "/usr/bin:/bin"})
+    cam = random_camera(9)
+    here = hashlib.md5(render(random_scene(9, layout="random", camera=cam), cam, 9).image_bgr.tobytes()).hexdigest()
+    assert out.stdout.strip() == here
+
+
+def test_occluder_shadow_and_table_edge():
+    cam = default_camera().sharp()
+    grey = TableStyle("plain", (150, 150, 150), (150, 150, 150), roughness=0.0)
+    # the half-plane x > 100 mm lies in a soft shadow of strength 0.5
+    shaded = Scene((), table=grey, lighting=Lighting(occluder=(0.0, 100.0, 20.0, 0.5)))
+    img = render(shaded, cam).image_bgr.astype(float)
+    (ul, vl), (ur, vr) = np.round(cam.table_to_image(np.array([[-100.0, 0.0], [250.0, 0.0]]))).astype(int)
+    assert img[vl, ul].mean() == pytest.approx(150, abs=2) and img[vr, ur].mean() == pytest.approx(75, abs=3)
+    # the table top ends at x = 200 mm; beyond it lies the (dark) background
+    edged = Scene((), table=TableStyle("plain", (150, 150, 150), (150, 150, 150), roughness=0.0,
+                                       edge_mm=(-400.0, -300.0, 200.0, 300.0), background_bgr=(20, 20, 20)))
+    img = render(edged, cam).image_bgr.astype(float)
+    assert img[vl, ul].mean() == pytest.approx(150, abs=2) and img[vr, ur].mean() < 40

@@ -23,7 +23,7 @@ _DIRS = {"left of": (-1, 0), "right of": (1, 0), "above": (0, 1), "below": (0, -
 
 def _world(rng: random.Random, n_groups: int) -> dict:
     """20 blocks on distinct cells of the 1/6 lattice; each group moves one next to another."""
-    cells = rng.sample([(i, j) for i in range(-5, 6) for j in range(-5, 6)], 20)
+    cells = rng.sample([(i, j) for i in range(-4, 5) for j in range(-4, 5)], 20)
     state = [[i / 6 + rng.uniform(-0.03, 0.03), 0.1, j / 6 + rng.uniform(-0.03, 0.03)] for i, j in cells]
     states, notes = [state], []
     for _ in range(n_groups):
@@ -91,8 +91,11 @@ def test_renumbering_keeps_the_labels_true(tmp_path):
     ex = load_blocks(train_file)
     vocab = build_vocab(ex, 20)
     data, _ = encode(ex, vocab, 20)
-    aug = Augmenter(vocab, 20, AugmentConfig(renumber=True, mirror_x=True, mirror_y=True))
+    aug = Augmenter(vocab, 20, AugmentConfig(renumber=True, mirror_x=True, mirror_y=True, translate=True))
     out = aug(data, torch.Generator().manual_seed(3))
+    assert out.scene.positions.abs().max() <= 1.0 + 1e-6 and out.end.abs().max() <= 1.0 + 1e-6
+    shift = out.start - data.start  # mirrored or shifted: never the identity for every example
+    assert (shift.abs().sum(1) > 1e-6).float().mean() > 0.5
     changed = 0
     for i in range(len(data)):
         words = [vocab.words[t] for t in out.tokens[i] if t != 0]
@@ -109,6 +112,25 @@ def test_renumbering_keeps_the_labels_true(tmp_path):
         assert torch.allclose(step, torch.tensor(expected, dtype=torch.float32), atol=0.2)
         changed += int(mover != int(vocab.words[data.tokens[i, 2]]))
     assert changed > 0
+
+
+def test_translation_moves_by_whole_pitches_and_spares_absolute_sentences(tmp_path):
+    train_file, _ = make_files(tmp_path, n_train=2)
+    ex = load_blocks(train_file)
+    vocab = build_vocab(ex + [ex[0].__class__("the edge of the board", ex[0].objects, (0, 0), (0, 0))], 20)
+    data, _ = encode(ex, vocab, 20)
+    aug = Augmenter(vocab, 20, AugmentConfig(renumber=False, mirror_x=False, mirror_y=False, translate=True))
+    out = aug(data, torch.Generator().manual_seed(0))
+    shift = out.scene.positions - data.scene.positions  # (N, 20, 2): one shift per scene
+    assert torch.allclose(shift, shift[:, :1].expand_as(shift), atol=1e-6)
+    assert torch.allclose(out.start - data.start, shift[:, 0], atol=1e-6)
+    assert torch.allclose(out.end - data.end, shift[:, 0], atol=1e-6)
+    steps = shift[:, 0] * 6
+    assert torch.allclose(steps, steps.round(), atol=1e-4) and steps.abs().sum() > 0
+    edge, _ = encode([ex[0].__class__("move block 2 to the edge of the board", ex[0].objects,
+                                      ex[0].start_board, ex[0].end_board)], vocab, 20)
+    out = aug(edge, torch.Generator().manual_seed(0))
+    assert torch.equal(out.scene.positions, edge.scene.positions)
 
 
 @pytest.mark.slow

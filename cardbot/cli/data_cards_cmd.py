@@ -16,11 +16,15 @@ def add_to(data_app: typer.Typer) -> None:
 
     @data_app.command("cards")
     def cards(
-        out_dir: Annotated[Path, typer.Option("--out", help="Folder for train/dev/heldout/refusals .jsonl and manifest.json.")],
+        out_dir: Annotated[Path, typer.Option(
+            "--out", help="Folder for train/dev/heldout/refusals .jsonl and manifest.json.")],
         seed: Annotated[int, typer.Option("--seed", help="Seed; the same seed and size give the same files.")] = 0,
-        size: Annotated[int, typer.Option("--size", help="Training instructions; dev and held-out get size/20 each, refusals size/40.")] = 40000,
-        check: Annotated[bool, typer.Option("--check/--no-check", help="Re-derive every label with the rule-based solver and report agreement.")] = False,
-        blocks: Annotated[Optional[list[Path]], typer.Option("--blocks", help="A Blocks .json.gz file (train or dev) to read as card sentences too; repeatable.")] = None,
+        size: Annotated[int, typer.Option(
+            "--size", help="Training instructions; dev and held-out get size/20 each, refusals size/40.")] = 40000,
+        check: Annotated[bool, typer.Option(
+            "--check/--no-check", help="Re-derive every label with the rule-based solver; report agreement.")] = False,
+        blocks: Annotated[Optional[list[Path]], typer.Option(
+            "--blocks", help="A Blocks .json.gz file (train or dev) to read as card sentences; repeatable.")] = None,
     ) -> None:
         """Generate cards-world scenes and instructions with exact start/end labels."""
         from ..data.cards_corpus import CorpusSizes, write_corpus
@@ -35,7 +39,8 @@ def add_to(data_app: typer.Typer) -> None:
         manifest = write_corpus(out_dir, seed, sizes)
         for split, n in manifest["counts"].items():
             out.print(f"{split:9s} {n:6d}  {out_dir / (split + '.jsonl')}")
-        out.print(f"{manifest['seconds']:.1f} s; {len(manifest['heldout_phrasings'])} of {manifest['n_phrasings']} "
+        out.print(f"{manifest['seconds']:.1f} s ({manifest['cpu_seconds']:.1f} s CPU); "
+                  f"{len(manifest['heldout_phrasings'])} of {manifest['n_phrasings']} "
                   "phrasings held out (listed in manifest.json)")
         for path in blocks or []:
             _blocks(path, out_dir, seed)

@@ -21,17 +21,23 @@ def add_to(train_app: typer.Typer) -> None:
         steps: Annotated[int, typer.Option(help="Optimiser steps (batches of 128 crops).")] = 4000,
         pool: Annotated[int, typer.Option(help="Synthetic crops kept in the training pool.")] = 40_000,
         styles: Annotated[int, typer.Option(help="Random deck styles to draw training faces from.")] = 28,
+        synthetic: Annotated[int, typer.Option(help="Extra corners per card in system fonts (0 = none).")] = 16,
+        lr: Annotated[float, typer.Option(help="Peak learning rate.")] = 2e-3,
+        init: Annotated[Path | None, typer.Option(help="Start from these weights (fine-tune).")] = None,
         seed: Annotated[int, typer.Option(help="Seed of the decks, crops and initial weights.")] = 0,
         threads: Annotated[int, typer.Option(help="Torch threads (other work may share the cores).")] = 1,
     ) -> None:
         """Train the rank/suit classifier on synthetic corner crops; checkpoints as it goes."""
-        if steps < 1 or pool < 256 or styles < 1 or threads < 1:
-            raise BadInput("--steps, --styles and --threads must be >= 1 and --pool >= 256")
+        if steps < 1 or pool < 256 or styles < 1 or threads < 1 or synthetic < 0 or lr <= 0:
+            raise BadInput("--steps, --styles and --threads must be >= 1, --pool >= 256, --synthetic >= 0, --lr > 0")
+        if init is not None and not init.is_file():
+            raise BadInput(f"--init {init} does not exist; give a weights file written by this command")
         if out_path.suffix != ".pt":
             raise BadInput(f"--out {out_path} should end in .pt (a torch checkpoint)")
         from ..vision.train_identifier import TrainConfig, train
 
-        config = TrainConfig(steps=steps, pool=pool, n_styles=styles, seed=seed, threads=threads)
+        config = TrainConfig(steps=steps, pool=pool, n_styles=styles, synthetic_per_card=synthetic, lr=lr,
+                             init=str(init) if init else "", seed=seed, threads=threads)
         metrics = train(out_path, config, log=lambda line: err.print(line, markup=False, highlight=False))
         out.print(f"wrote {out_path}: validation {metrics}")
 

@@ -20,7 +20,8 @@ from .scenes import PlacedCard, SceneRecord
 _ORDINAL = re.compile(r"\b(\d+(st|nd|rd|th)|first|second|third|fourth|fifth|sixth|seventh|eighth|ninth|tenth|"
                       r"eleventh|twelfth|thirteenth|fourteenth|fifteenth|sixteenth|seventeenth|eighteenth|"
                       r"nineteenth|twentieth)\b")
-_BIG_WORDS = re.compile(r"\b(eleven|twelve|thirteen|fourteen|fifteen|sixteen|seventeen|eighteen|nineteen|twenty|zero)\b")
+_BIG_WORDS = re.compile(r"\b(eleven|twelve|thirteen|fourteen|fifteen|sixteen|seventeen|eighteen|nineteen|twenty|"
+                        r"zero)\b")
 _NAMED_ONE = re.compile(r"\b(block|blocks|number|box|cube|no)\s+(one|1)\b")
 _OBJECT_WORDS = re.compile(r"\b(block|box|cube)(e?s)?(?![a-z])", re.IGNORECASE)  # also "block6"
 

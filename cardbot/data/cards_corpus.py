@@ -22,7 +22,7 @@ from .cards_world import Intent, Ref, Target, label, resolve, sample_scene, targ
 from .scenes import SceneRecord, write_scenes
 
 MAX_WORDS = 38  # the paper keeps sentences under 40 tokens; stay below with room for "6th" -> "6 th"
-PER_SCENE = 3  # instructions per scene (Blocks has about nine)
+PER_SCENE = 4  # instructions per scene (Blocks has about nine)
 SPLIT_STREAMS = {"train": 0, "dev": 1, "heldout": 2, "refusals": 3}
 
 
@@ -135,13 +135,14 @@ def write_corpus(out_dir: Path, seed: int = 0, sizes: CorpusSizes = CorpusSizes(
     """Write train/dev/heldout/refusals .jsonl and manifest.json; returns the manifest."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     counts = {}
     for split in ("train", "dev", "heldout"):
         counts[split] = write_scenes(out_dir / f"{split}.jsonl", make_records(getattr(sizes, split), seed, split))
     counts["refusals"] = write_scenes(out_dir / "refusals.jsonl", make_refusals(sizes.refusals, seed))
     manifest = {"generator": "cardbot.data.cards_corpus", "seed": seed, "counts": counts,
-                "seconds": round(time.perf_counter() - t0, 2), "frame": "board, pitch 1/6, y up",
+                "seconds": round(time.perf_counter() - t0, 2), "cpu_seconds": round(time.process_time() - c0, 2),
+                "frame": "board, pitch 1/6, y up",
                 "n_phrasings": len(CATALOGUE), "heldout_phrasings": heldout_catalogue()}
     (out_dir / "manifest.json").write_text(json.dumps(manifest, indent=1) + "\n", encoding="utf-8")
     return manifest

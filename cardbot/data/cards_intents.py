@@ -7,13 +7,14 @@ cannot be made valid is resampled, never emitted.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from .cards_world import (_FACTS, ADJ_ALONG, ADJ_CROSS, CARDINAL, CORNERS, DIRECTIONS, EXTREME_SIDES,
-                          MARGIN_EXTREME, MARGIN_NEAREST, PITCH, PLACES, Intent, Ref, Target, resolve, rows_of, target_ok,
-                          target_point)
+                          MARGIN_EXTREME, MARGIN_NEAREST, PITCH, PLACES, Intent, Ref, Target, resolve, rows_of,
+                          target_ok, target_point)
 from .scenes import PlacedCard
 
 # how often each kind of description is used for the card to move (when it applies)
@@ -21,7 +22,7 @@ CARD_KIND_WEIGHTS = {"rank": 5, "code": 3, "rank_colour": 2.5, "suit": 0.8, "col
                      "rank_extreme": 2, "row_ordinal": 2.5, "nearest": 1.5, "adjacent": 1.5, "corner": 0.8}
 ANCHOR_KIND_WEIGHTS = {"rank": 5, "code": 3, "rank_colour": 2, "suit": 0.6, "colour": 0.6, "extreme": 1,
                        "rank_extreme": 1}
-TARGET_WEIGHTS = {"select": 0.25, "rel": 0.40, "self": 0.11, "between": 0.11, "place": 0.13}
+TARGET_WEIGHTS = {"select": 0.18, "rel": 0.44, "self": 0.12, "between": 0.12, "place": 0.14}
 REL_DISTANCES = ((1.0, 0.55), (1.5, 0.12), (2.0, 0.18), (2.5, 0.05), (3.0, 0.10))
 SELF_DISTANCES = ((0.5, 0.08), (1.0, 0.40), (1.5, 0.10), (2.0, 0.27), (3.0, 0.15))
 
@@ -35,6 +36,7 @@ class _SceneIndex:
     rows: list[list[int]] | None
     nearest: dict  # anchor -> the one card clearly nearest to it
     adjacent: dict  # (anchor, side) -> the one card just beside it on that side
+    pointing: dict  # card -> [(anchor, nearest to it?, [sides it is just beside])], anchors in order
     described: dict = field(default_factory=dict)  # (card, kinds) -> describe() result, filled lazily
 
 
@@ -55,26 +57,35 @@ def _build_index(cards: tuple[PlacedCard, ...]) -> _SceneIndex:
             counts[key] = counts.get(key, 0) + 1
     winners = _winners(cards, facts, counts)
     nearest, adjacent = _geometry(cards)
-    return _SceneIndex(facts, counts, winners, rows_of(cards) if len(cards) >= 3 else None, nearest, adjacent)
+    by_card: dict[int, dict[int, list]] = {}
+    for a, i in nearest.items():
+        by_card.setdefault(i, {}).setdefault(a, [False, []])[0] = True
+    for (a, side), i in adjacent.items():
+        by_card.setdefault(i, {}).setdefault(a, [False, []])[1].append(side)
+    pointing = {i: [(a, near, sorted(sides, key=CARDINAL.index)) for a, (near, sides) in sorted(anchors.items())]
+                for i, anchors in by_card.items()}
+    rows = rows_of(cards) if len(cards) >= 3 else None
+    return _SceneIndex(facts, counts, winners, rows, nearest, adjacent, pointing)
 
 
 def _winners(cards, facts, counts) -> dict:
-    """(kind, side[, rank]) -> the cards each superlative can mean (the rules of cards_world)."""
-    p = np.array([c.position_board for c in cards])  # (n, 2)
-    toward = {"left": -p[:, 0], "right": p[:, 0], "top": p[:, 1], "bottom": -p[:, 1]}  # each (n,)
-    ranks = np.array([f[0] for f in facts])  # (n,)
+    """(kind, side[, rank]) -> the cards each superlative can mean (the rules and arithmetic of cards_world)."""
+    xs, ys = [c.x_board for c in cards], [c.y_board for c in cards]
+    toward = {"left": [-x for x in xs], "right": xs, "top": ys, "bottom": [-y for y in ys]}
+    every = range(len(cards))
+    repeated = {f[0] for f in facts if counts[("rank", f[0])] >= 2}
+    of_rank = {r: [i for i in every if facts[i][0] == r] for r in repeated}
     out: dict = {}
 
-    def group(values: np.ndarray, members: np.ndarray, margin: float) -> tuple[int, ...]:
-        order = members[np.argsort(-values[members], kind="stable")]
-        return tuple(int(i) for i in order if values[order[0]] - values[i] < margin)
-    every = np.arange(len(cards))
+    def group(values, members, margin: float) -> tuple[int, ...]:
+        best = max(values[i] for i in members)
+        return tuple(i for i in members if best - values[i] < margin)
     for side in EXTREME_SIDES:
         out[("extreme", side)] = group(toward[side], every, MARGIN_EXTREME)
-        for r in {f[0] for f in facts if counts[("rank", f[0])] >= 2}:
-            out[("rank_extreme", side, r)] = group(toward[side], np.flatnonzero(ranks == r), MARGIN_EXTREME)
+        for r, members in of_rank.items():
+            out[("rank_extreme", side, r)] = group(toward[side], members, MARGIN_EXTREME)
     for corner in CORNERS:
-        closeness = -np.hypot(p[:, 0] - PLACES[corner][0], p[:, 1] - PLACES[corner][1])  # (n,)
+        closeness = [-math.dist(PLACES[corner], c.position_board) for c in cards]
         out[("corner", corner)] = group(closeness, every, MARGIN_NEAREST)
     return out
 
@@ -85,7 +96,8 @@ def _geometry(cards: tuple[PlacedCard, ...]) -> tuple[dict, dict]:
     n = len(cards)
     off = p[None, :, :] - p[:, None, :]  # (n, n, 2): off[a, c] = card c - anchor a
     other = ~np.eye(n, dtype=bool)  # (n, n)
-    dist = np.where(other, np.hypot(off[..., 0], off[..., 1]), np.inf)  # (n, n)
+    dist = np.array([[math.dist(a.position_board, c.position_board) if i != j else np.inf  # (n, n), as resolve()
+                      for j, c in enumerate(cards)] for i, a in enumerate(cards)])
     nearest = {}
     if n >= 2:
         best = dist.min(axis=1, keepdims=True)  # (n, 1)
@@ -146,17 +158,12 @@ def _describe(cards, ix: _SceneIndex, i: int, kinds) -> list[Ref]:
                 for side, ordinal in (("left", pos + 1), ("right", len(row) - pos)):
                     if ordinal <= 4:
                         out.append(Ref("row_ordinal", side=side, row=name, ordinal=ordinal))
-    for a in range(len(cards)):
-        if a == i:
-            continue
-        near_me = ix.nearest.get(a) == i
-        sides = [side for side in CARDINAL if ix.adjacent.get((a, side)) == i]
-        if near_me or sides:
-            simple = _simple(ix, a)
-            anchor = simple[(a * 7919 + i) % len(simple)]  # a fixed choice of the anchor's wording
-            if near_me:
-                out.append(Ref("nearest", anchor=anchor))
-            out.extend(Ref("adjacent", side=side, anchor=anchor) for side in sides)
+    for a, near_me, sides in ix.pointing.get(i, ()):
+        simple = _simple(ix, a)
+        anchor = simple[(a * 7919 + i) % len(simple)]  # a fixed choice of the anchor's wording
+        if near_me:
+            out.append(Ref("nearest", anchor=anchor))
+        out.extend(Ref("adjacent", side=side, anchor=anchor) for side in sides)
     return [ref for ref in out if ref.kind in kinds]
 
 
@@ -196,28 +203,36 @@ def _choose(rng, pairs):
     return values[_weighted_index(rng, list(p))]
 
 
+DIAGONAL = tuple(d for d in DIRECTIONS if d not in CARDINAL)
+
+
+def _any(rng, seq):
+    return seq[int(rng.integers(len(seq)))]
+
+
 def _sample_target(rng, cards, moved: int, kind: str) -> Target | None:
     others = [j for j in range(len(cards)) if j != moved]
     if kind == "place":
-        return Target("place", place=str(rng.choice(list(PLACES))))
+        return Target("place", place=_any(rng, tuple(PLACES)))
     if kind == "self":
-        return Target("self", direction=str(rng.choice(CARDINAL)), distance=_choose(rng, SELF_DISTANCES))
+        return Target("self", direction=_any(rng, CARDINAL), distance=_choose(rng, SELF_DISTANCES))
     if not others:
         return None
     if kind == "between":
         if len(others) < 2:
             return None
-        a, b = (int(v) for v in rng.choice(others, size=2, replace=False))
+        a = _any(rng, others)
+        b = _any(rng, [j for j in others if j != a])
         ra, rb = pick_ref(rng, cards, a, anchor=True), pick_ref(rng, cards, b, anchor=True)
         return None if ra is None or rb is None else Target("between", anchor=ra, anchor2=rb)
-    a = int(rng.choice(others))
+    a = _any(rng, others)
     ra = pick_ref(rng, cards, a, anchor=True)
     if ra is None:
         return None
     if rng.random() < 0.25:
-        direction = str(rng.choice([d for d in DIRECTIONS if d not in CARDINAL]))
+        direction = _any(rng, DIAGONAL)
         return Target("rel", direction=direction, distance=1.0, anchor=ra)
-    direction = str(rng.choice(CARDINAL))
+    direction = _any(rng, CARDINAL)
     distance = _choose(rng, REL_DISTANCES)
     style = "plain" if distance != 1.0 else _choose(rng, (("plain", 0.6), ("touch", 0.25), ("lineup", 0.15)))
     return Target("rel", direction=direction, distance=distance, anchor=ra, style=style)

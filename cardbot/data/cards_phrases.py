@@ -37,7 +37,8 @@ EXTREME_REFS = {
 }
 # rank_extreme; (template, held out, needs exactly two cards of the rank)
 RANK_EXTREME_REFS = {
-    "left": [("the leftmost {r}", T, False), ("the {r} furthest to the left", T, False), ("the {r} on the left", T, True),
+    "left": [("the leftmost {r}", T, False), ("the {r} furthest to the left", T, False),
+             ("the {r} on the left", T, True),
              ("the left one of the two {rs}", T, True), ("the {r} that is furthest to the left", H, False)],
     "right": [("the rightmost {r}", T, False), ("the {r} furthest to the right", T, False),
               ("the {r} on the right", T, True), ("the right one of the two {rs}", T, True),
@@ -142,7 +143,8 @@ BETWEEN = [("between {a} and {b}", T), ("halfway between {a} and {b}", T), ("mid
 CENTER = [("to the middle of the table", T), ("in the middle of the table", T), ("in the center of the table", T),
           ("to the centre of the board", T), ("at the center of the board", T), ("in the middle of the board", T),
           ("in the very middle of the table", H), ("to the dead center of the board", H)]
-CORNER_PLACES = [("in the {v} {h} corner", T), ("to the {v} {h} corner", T), ("into the {v} {h} corner of the table", T),
+CORNER_PLACES = [("in the {v} {h} corner", T), ("to the {v} {h} corner", T),
+                 ("into the {v} {h} corner of the table", T),
                  ("in the {v2} {h} corner of the board", T), ("to the {v}-{h} corner", T),
                  ("in the corner at the {v} {h}", H), ("in the {v} {h}-hand corner", H),
                  ("to the {v} {h} corner of the workspace", H)]
@@ -152,11 +154,13 @@ EDGE_PLACES = [("at the middle of the {e} edge", T), ("to the middle of the {e} 
 
 # ---- sentence frames: (template, held out, kind) with kind "imp" (takes "could you ...") or "decl"
 MOVE_FRAMES = [("{v} {c} {t}", T, "imp"), ("{v} {c} so that it is {t}", T, "imp"), ("{v} {c} so it sits {t}", T, "imp"),
+               ("{v} {c} so it's {t}", T, "imp"),
                ("take {c} and {v} it {t}", T, "imp"), ("pick up {c} and {v} it {t}", T, "imp"),
                ("{c} should go {t}", T, "decl"), ("{c} should be {t}", T, "decl"), ("i want {c} {t}", T, "decl"),
                ("grab {c} and {v} it {t}", H, "imp"), ("{v} {c} so that it ends up {t}", H, "imp"),
                ("{c} needs to go {t}", H, "decl"), ("{c} {t}", H, "decl")]
-STATIC_FRAMES = {"{v} {c} so that it is {t}", "{v} {c} so it sits {t}", "{c} should be {t}", "i want {c} {t}",
+STATIC_FRAMES = {"{v} {c} so that it is {t}", "{v} {c} so it sits {t}", "{v} {c} so it's {t}", "{c} should be {t}",
+                 "i want {c} {t}",
                  "{v} {c} so that it ends up {t}"}  # read oddly with "two spaces up": not for self moves
 LINEUP_FRAMES = [("line up {c} squarely {rel} {a}", T, "imp"), ("line {c} up squarely {rel} {a}", T, "imp"),
                  ("{v} {c} squarely {rel} {a}", T, "imp"), ("align {c} squarely {rel} {a}", H, "imp"),
@@ -164,7 +168,7 @@ LINEUP_FRAMES = [("line up {c} squarely {rel} {a}", T, "imp"), ("line {c} up squ
 SELECT_FRAMES = [("pick up {c}", T, "imp"), ("select {c}", T, "imp"), ("grab {c}", T, "imp"), ("take {c}", T, "imp"),
                  ("lift {c}", T, "imp"), ("point to {c}", T, "imp"), ("touch {c}", T, "imp"),
                  ("show me {c}", T, "imp"), ("find {c}", T, "imp"), ("choose {c}", T, "imp"), ("get {c}", T, "imp"),
-                 ("pick {c}", T, "imp"), ("i want {c}", T, "decl"), ("point at {c}", H, "imp"),
+                 ("pick {c}", T, "imp"), ("pick {c} up", T, "imp"), ("i want {c}", T, "decl"), ("point at {c}", H, "imp"),
                  ("pick out {c}", H, "imp"), ("lift up {c}", H, "imp"), ("{c} is the one i want", H, "decl")]
 MOVE_VERBS = [("move", T), ("put", T), ("place", T), ("slide", T), ("shift", T), ("set", T), ("drag", T),
               ("bring", T), ("position", H), ("relocate", H)]

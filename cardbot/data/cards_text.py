@@ -1,9 +1,10 @@
 """Intent -> instruction text, from the phrase tables of cards_phrases.py, plus human noise.
 
 A `Chooser` makes every wording choice with a seeded generator and records it; in "train" mode
-it only sees train options, in "heldout" mode it prefers held-out options (the caller keeps a
-sentence only if it used at least one). Noise comes after: "block" for "card", and typos that a
-reader can still undo (the typo is no lexicon word and has one lexicon word one edit away).
+it only sees train options, in "heldout" mode it takes a held-out option 30 % of the time
+where a slot has one (the caller keeps a sentence only if it used at least one). Noise comes
+after: "block" for "card", and typos that a reader can still undo (the typo is no lexicon word
+and has one lexicon word one edit away).
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ class Chooser:
     def pick(self, slot: str, options):
         """One option (a tuple whose [0] is the template and [1] the held-out flag)."""
         pool = [o for o in options if not o[1]] if not self.heldout else list(options)
-        if self.heldout and any(o[1] for o in pool) and self.rng.random() < 0.5:
+        if self.heldout and any(o[1] for o in pool) and self.rng.random() < 0.3:
             pool = [o for o in pool if o[1]]
         choice = pool[int(self.rng.integers(len(pool)))]
         self.used.append(f"{slot}:{choice[0]}")
@@ -191,8 +192,8 @@ def sentence(intent: Intent, cards, ch: Chooser) -> str:
         text = polite.format(s=core, g=_gerund(core))
     else:
         text = ch.text("polite_decl", P.POLITE_DECL, s=core)
-    fillers = P.FILLERS if kind == "imp" and not text.startswith(("could", "can", "would", "please", "i'd", "if", "kindly")) \
-        else [f for f in P.FILLERS if f[0] != "carefully "]
+    asks = text.startswith(("could", "can", "would", "please", "i'd", "if", "kindly"))  # no "carefully could you"
+    fillers = P.FILLERS if kind == "imp" and not asks else [f for f in P.FILLERS if f[0] != "carefully "]
     return ch.text("filler", fillers) + text if ch.rng.random() < 0.25 else text
 
 

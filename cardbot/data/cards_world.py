@@ -49,7 +49,8 @@ ANCHOR_KINDS = SIMPLE_KINDS + ("extreme", "rank_extreme")
 @dataclass(frozen=True)
 class Ref:
     """A description of one card. Fields unused by a kind stay None."""
-    kind: str  # rank | code | rank_colour | suit | colour | extreme | rank_extreme | row_ordinal | nearest | adjacent | corner
+    kind: str  # rank | code | rank_colour | suit | colour | extreme | rank_extreme | row_ordinal | nearest |
+    #            adjacent | corner
     rank: str | None = None  # "A", "2".."10", "J", "Q", "K"
     suit: str | None = None  # "c" "d" "h" "s"
     colour: str | None = None  # "red" | "black"
@@ -256,20 +257,20 @@ def _grid_positions(rng, n: int) -> list[tuple[float, float]] | None:
 
 
 def _scatter_positions(rng, n: int, lattice: bool) -> list[tuple[float, float]] | None:
-    points: list[tuple[float, float]] = []
     offset = rng.uniform(-PITCH / 2, PITCH / 2, size=2)
-    for _ in range(400 * n):
-        if len(points) == n:
-            break
-        if lattice:  # Blocks-like: on a pitch lattice, no jitter
-            p = tuple(float(offset[a] + PITCH * rng.integers(-5, 6)) for a in range(2))
-            if max(abs(p[0]), abs(p[1])) > SCENE_LIMIT:
-                continue
-        else:
-            p = (rng.uniform(-SCENE_LIMIT, SCENE_LIMIT), rng.uniform(-SCENE_LIMIT, SCENE_LIMIT))
-        if not any(abs(p[0] - q[0]) < 1.05 * PITCH and abs(p[1] - q[1]) < 1.05 * PITCH for q in points):
-            points.append(p)
-    return points if len(points) == n else None
+    if lattice:  # Blocks-like: distinct cells of a pitch lattice, no jitter
+        ks = np.arange(-5, 6)
+        xs, ys = offset[0] + PITCH * ks, offset[1] + PITCH * ks  # (11,) each
+        cells = [(float(x), float(y)) for x in xs for y in ys if abs(x) <= SCENE_LIMIT and abs(y) <= SCENE_LIMIT]
+        return [cells[k] for k in rng.choice(len(cells), size=n, replace=False)] if len(cells) >= n else None
+    points: list[tuple[float, float]] = []
+    for _ in range(10 * n):
+        for x, y in rng.uniform(-SCENE_LIMIT, SCENE_LIMIT, size=(64, 2)).tolist():  # a batch of candidates
+            if not any(abs(x - q[0]) < 1.05 * PITCH and abs(y - q[1]) < 1.05 * PITCH for q in points):
+                points.append((x, y))
+                if len(points) == n:
+                    return points
+    return None
 
 
 def sample_scene(rng: np.random.Generator, n_cards: int | None = None) -> tuple[PlacedCard, ...]:

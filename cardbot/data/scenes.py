@@ -3,8 +3,8 @@
     {"instruction": "...", "cards": [{"card": "3h", "x": 0.1, "y": -0.2}, ...],
      "start": [x, y], "end": [x, y] or null}
 
-Positions are in the board frame ([-1, 1], x right, y up, one card pitch = 1/6 unit). `end` is
-null for a selection ("pick up the 7"). A line may carry extra keys ("template", "heldout",
+Positions are in the board frame ([-1, 1], x right, y up, one card pitch = 1/6 unit); `start`
+must lie within 0.05 (x and y) of a card's centre. `end` is null for a selection ("pick up the 7"). A line may carry extra keys ("template", "heldout",
 "intent", ...); they are kept in `SceneRecord.extra`. A line with "refuse": "<reason>" is an
 instruction the assistant should refuse (ambiguous, or names a card not on the table); its
 start and end must be null.

@@ -86,7 +86,9 @@ def load_model(path: Path) -> LoadedModel:
         config = LangUNetConfig.from_dict(ckpt["model_config"])
         vocab = Vocabulary(tuple(ckpt["vocabulary"]))
         model = LangUNet(config)
-        model.load_state_dict(ckpt["state_dict"])
+        result = model.load_state_dict(ckpt["state_dict"], strict=False)
+        if result.missing_keys or result.unexpected_keys:
+            raise ValueError(f"missing {result.missing_keys[:3]}, unexpected {result.unexpected_keys[:3]}")
     except (KeyError, TypeError, ValueError, RuntimeError) as e:
         first = str(e).strip().splitlines()[0]
         raise WeightsError(f"{path}: checkpoint does not match the model ({first[:120]}); retrain it") from None

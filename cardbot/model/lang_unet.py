@@ -47,6 +47,8 @@ class LangUNetConfig:
     decode: str = "argmax"  # points at inference: "softargmax" (paper) | "argmax": the peak cell's
     #                         point, which does not average two candidate places (training always
     #                         uses the soft-argmax, it is differentiable)
+    tta_mirror: bool = False  # at inference, average the log heat maps over the scene mirrored in
+    #                           x, y and both (direction words swapped by the swap_x/swap_y tables)
     relation_source: str = "embeddings"  # heads 3, 4 sum token "embeddings" (paper) or BiLSTM
     #                                      outputs ("lstm": context, e.g. "two" in "two spaces left")
 
@@ -151,10 +153,31 @@ class LangUNet(nn.Module):
         grid = c.grid()
         cy, cx = torch.meshgrid(grid.centres_y(), grid.centres_x(), indexing="ij")  # (H, W) each
         self.register_buffer("centres", torch.stack([cx, cy]), persistent=False)  # (2, H, W)
+        # token id -> id in the mirrored sentence ("left" <-> "right"); set by training from the
+        # vocabulary, saved with the weights; identity until then
+        self.register_buffer("swap_x", torch.arange(c.vocab_size))  # (V,)
+        self.register_buffer("swap_y", torch.arange(c.vocab_size))  # (V,)
 
     def forward(self, tokens: torch.Tensor, token_mask: torch.Tensor, x: torch.Tensor,
                 s: torch.Tensor, f: torch.Tensor) -> LangUNetOutput:
         """tokens (B, T) long, token_mask (B, T) bool, X (B, N_o, H, W), S (B, 1, H, W), F (B, 2, H, W)."""
+        c = self.config
+        b, _, h, w = x.shape
+        o, attn = self._maps(tokens, token_mask, x, s, f)  # (B, n_out, H, W), (B, heads, T)
+        logits = o[:, :2]  # (B, 2, H, W)
+        if c.tta_mirror and not self.training:
+            logits = self._mirrored_mean(tokens, token_mask, x, s, f, logits)
+        prob = torch.softmax(logits.reshape(b, 2, h * w), -1)  # (B, 2, HW)
+        coords = self._coords(f, o).reshape(b, 2, 2, h * w)  # (B, map, xy, HW)
+        if self.training or c.decode == "softargmax":
+            points = torch.einsum("bkp,bkcp->bkc", prob, coords)  # (B, 2, 2)
+        else:
+            peak = prob.argmax(-1)  # (B, 2)
+            points = torch.gather(coords, 3, peak[:, :, None, None].expand(b, 2, 2, 1))[..., 0]  # (B, 2, 2)
+        heat = prob.view(b, 2, h, w)
+        return LangUNetOutput(points[:, 0], points[:, 1], attn, heat[:, 0], heat[:, 1], logits)
+
+    def _maps(self, tokens, token_mask, x, s, f) -> tuple[torch.Tensor, torch.Tensor]:
         c = self.config
         b, _, h, w = x.shape
         heads, context, attn = self.encoder(tokens, token_mask)  # (B, heads, D), (B, heads, 2h), (B, heads, T)
@@ -167,20 +190,24 @@ class LangUNet(nn.Module):
         rel = rel.reshape(b, -1, 1, 1).expand(-1, -1, h, w)  # (B, (heads-2)*D, H, W)
         up = self.unet(torch.cat(local + [rel], 1))  # (B, C, H, W)
         if self.head_conv is not None:
-            o = self.out(F.elu(self.head_conv(torch.cat([up] + local, 1))))  # (B, n_out, H, W)
-        else:
-            o = self.out(torch.cat([up] + local, 1))
-        logits = o[:, :2]  # (B, 2, H, W)
-        prob = torch.softmax(logits.reshape(b, 2, h * w), -1)  # (B, 2, HW)
-        coords = self._coords(f, o)  # (B, 2 maps, 2 xy, H, W)
-        coords = coords.reshape(b, 2, 2, h * w)  # (B, map, xy, HW)
-        if self.training or c.decode == "softargmax":
-            points = torch.einsum("bkp,bkcp->bkc", prob, coords)  # (B, 2, 2)
-        else:
-            peak = prob.argmax(-1)  # (B, 2)
-            points = torch.gather(coords, 3, peak[:, :, None, None].expand(b, 2, 2, 1))[..., 0]  # (B, 2, 2)
-        heat = prob.view(b, 2, h, w)
-        return LangUNetOutput(points[:, 0], points[:, 1], attn, heat[:, 0], heat[:, 1], logits)
+            return self.out(F.elu(self.head_conv(torch.cat([up] + local, 1)))), attn  # (B, n_out, H, W)
+        return self.out(torch.cat([up] + local, 1)), attn
+
+    def _mirrored_mean(self, tokens, token_mask, x, s, f, logits) -> torch.Tensor:
+        """Mean log-probabilities over the scene as given and mirrored in x, y and both; the grid
+        is symmetric about the board centre, so a mirror is a flip of the raster."""
+        b, _, h, w = logits.shape
+        total = torch.log_softmax(logits.reshape(b, 2, -1), -1)  # (B, 2, HW)
+        for axes in ((-1,), (-2,), (-1, -2)):
+            t = tokens
+            ff = f.flip(axes).clone()  # (B, 2, H, W)
+            if -1 in axes:
+                t, ff[:, 0] = self.swap_x[t], -ff[:, 0]  # x offsets change sign
+            if -2 in axes:
+                t, ff[:, 1] = self.swap_y[t], -ff[:, 1]
+            o, _ = self._maps(t, token_mask, x.flip(axes), s.flip(axes), ff)
+            total = total + torch.log_softmax(o[:, :2].flip(axes).reshape(b, 2, -1), -1)
+        return (total / 4).view(b, 2, h, w)
 
     def _coords(self, f: torch.Tensor, o: torch.Tensor) -> torch.Tensor:
         """Board (x, y) each cell stands for, per map: (B, 2, 2, H, W)."""

@@ -215,9 +215,14 @@ def default_camera(width_px: int = 1280, height_px: int = 720) -> CameraModel:
 
 
 def random_camera(seed: int, width_px: int = 1280, height_px: int = 720, max_tilt_deg: float = 30.0,
-                  area_mm: tuple[float, float] = (600.0, 340.0), max_yaw_deg: float = 8.0) -> CameraModel:
-    """A camera drawn from the seed: height, tilt up to max_tilt_deg, yaw, zoom around the area,
-    principal-point offset, distortion, noise, blur and JPEG quality all vary continuously."""
+                  area_mm: tuple[float, float] = (600.0, 340.0), max_yaw_deg: float = 8.0,
+                  zoom_range: tuple[float, float] = (0.85, 1.15)) -> CameraModel:
+    """A camera drawn from the seed: height, tilt up to max_tilt_deg, yaw, zoom, principal-point
+    offset, distortion, noise, blur and JPEG quality all vary continuously.
+
+    zoom 1 frames the whole area; the default range keeps roughly the task area in view. For
+    phone-like close-ups, where a few cards fill the frame, pass e.g. zoom_range=(0.9, 3.0):
+    random_scene(camera=...) then puts only as many cards as fit the smaller view."""
     rng = np.random.default_rng([seed, 0xCA11])
     tilt = float(rng.uniform(0.0, max_tilt_deg))
     yaw = float(rng.uniform(-max_yaw_deg, max_yaw_deg))
@@ -225,7 +230,8 @@ def random_camera(seed: int, width_px: int = 1280, height_px: int = 720, max_til
     k1 = float(rng.uniform(-0.12, 0.04))
     k2 = float(rng.uniform(-0.02, 0.03)) if rng.random() < 0.5 else 0.0
     fit = fit_focal_px(width_px, height_px, area_mm, height, tilt, yaw, margin=1.05, k1=k1, k2=k2)
-    focal = fit * float(rng.uniform(0.85, 1.15))  # some frames see more, some less than the area
+    lo, hi = zoom_range
+    focal = fit * float(np.exp(rng.uniform(np.log(lo), np.log(hi))))  # some frames see more, some less
     offset = (float(rng.normal(0, 0.01 * width_px)), float(rng.normal(0, 0.01 * height_px)))
     target = (float(rng.normal(0, 15)), float(rng.normal(0, 10)))
     return CameraModel(width_px, height_px, focal, height, tilt, yaw, target, offset, k1, k2,

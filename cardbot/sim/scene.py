@@ -48,7 +48,9 @@ class Lighting:
     tint_bgr: tuple[float, float, float] = (1.0, 1.0, 1.0)  # white balance gains
     gradient: tuple[float, float] = (0.0, 0.0)  # relative gain change per 100 mm along table x and y
     vignette: float = 0.0  # relative darkening at the image corners
-    ambient_occlusion: float = 0.0  # darkening of the table right next to card edges
+    # a large soft shadow over part of the table (a person, a lamp's arm): the half-plane beyond
+    # offset_mm along direction_deg is darkened by strength, with a penumbra softness_mm wide
+    occluder: tuple[float, float, float, float] = (0.0, 0.0, 60.0, 0.0)  # (direction_deg, offset_mm, softness_mm, strength)
 
 
 @dataclass(frozen=True)

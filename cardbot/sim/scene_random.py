@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import colorsys
 import math
-from dataclasses import replace
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
@@ -12,7 +12,7 @@ import numpy as np
 from cardbot.cards import ALL_CODES, parse_code
 from cardbot.sim.camera_model import CameraModel, default_camera
 from cardbot.sim.card_face import RANK_STYLES, SUIT_STYLES, FaceStyle
-from cardbot.sim.render import compute_truth
+from cardbot.sim.truth import compute_truth
 from cardbot.sim.scene import (CardPlacement, Distractor, GlareSpot, Lighting, Scene, SceneError, ShadowStyle,
                                card_corners_mm, inside_card)
 from cardbot.sim.textures import PATTERN_KINDS, TableStyle
@@ -61,7 +61,7 @@ def random_deck(rng: np.random.Generator) -> FaceStyle:
         index_inset_mm=(float(rng.uniform(4.2, 5.2) + (index_h - 7) * 0.15), float(rng.uniform(2.8, 4.2))),
         pip_scale=float(rng.uniform(0.85, 1.12)),
         paper_bgr=tuple(int(v) for v in paper),
-        red_bgr=(int(rng.uniform(20, 70)), int(rng.uniform(15, 55)), int(rng.uniform(165, 225))),
+        red_bgr=(int(rng.uniform(20, 55)), int(rng.uniform(15, 45)), int(rng.uniform(165, 215))),
         black_bgr=tuple(int(rng.uniform(12, 45)) for _ in range(3)),
         corner_radius_mm=float(rng.uniform(2.6, 4.0)), court_seed=int(rng.integers(0, 1000)))
 
@@ -69,9 +69,12 @@ def random_deck(rng: np.random.Generator) -> FaceStyle:
 def random_lighting(rng: np.random.Generator) -> Lighting:
     warm = rng.normal(0, 0.05)  # warm (tungsten) to cool (daylight, shade) white balance
     tint = (1 - warm + rng.normal(0, 0.015), 1 + rng.normal(0, 0.015), 1 + warm + rng.normal(0, 0.015))
+    occluder = (0.0, 0.0, 60.0, 0.0)
+    if rng.random() < 0.2:  # someone or something stands between the light and part of the table
+        occluder = (float(rng.uniform(0, 360)), float(rng.uniform(50, 300)), float(rng.uniform(25, 120)),
+                    float(rng.uniform(0.15, 0.5)))
     return Lighting(float(np.clip(rng.normal(1.0, 0.13), 0.6, 1.3)), tuple(float(t) for t in tint),
-                    (float(rng.normal(0, 0.06)), float(rng.normal(0, 0.06))), float(rng.uniform(0, 0.35)),
-                    float(rng.uniform(0, 0.2)))
+                    (float(rng.normal(0, 0.06)), float(rng.normal(0, 0.06))), float(rng.uniform(0, 0.35)), occluder)
 
 
 def random_shadow(rng: np.random.Generator) -> ShadowStyle:
@@ -79,20 +82,56 @@ def random_shadow(rng: np.random.Generator) -> ShadowStyle:
     return ShadowStyle(float(rng.uniform(0, 360)), length, float(rng.uniform(0.4, 2.5)), float(rng.uniform(0.15, 0.5)))
 
 
-def _region(camera: CameraModel, area_mm, margin_px: float = 4.0) -> np.ndarray:
-    """The table polygon (M, 2) where cards may lie: inside the image and the task area."""
-    foot = camera.footprint_mm(margin_px).astype(np.float32)
+@dataclass(frozen=True)
+class _Region:
+    """Where cards may lie: inside the task area's box and the camera's view (the view's outline
+    on the table is not convex under barrel distortion, so it is kept as a general polygon)."""
+
+    view: np.ndarray  # (M, 1, 2) float32 contour of the view on the table, mm
+    lo: np.ndarray  # (2,) lower-left of the usable box, mm
+    hi: np.ndarray  # (2,) upper-right
+    area_mm2: float
+
+    def contains(self, points: np.ndarray) -> bool:
+        pts = np.asarray(points, float).reshape(-1, 2)
+        if np.any(pts < self.lo) or np.any(pts > self.hi):
+            return False
+        return bool(np.all(_in_polygon(self.view.reshape(-1, 2), pts)))
+
+
+def _in_polygon(poly: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    """(N,) bool: even-odd ray casting of points (N, 2) against a simple polygon (M, 2)."""
+    a = poly.astype(np.float64)
+    b = np.concatenate([a[1:], a[:1]])  # (M, 2) edges a -> b
+    x, y = pts[:, 0:1], pts[:, 1:2]  # (N, 1)
+    crosses = (a[:, 1] > y) != (b[:, 1] > y)  # (N, M)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        x_at = a[:, 0] + (y - a[:, 1]) * (b[:, 0] - a[:, 0]) / (b[:, 1] - a[:, 1])
+    return (np.sum(crosses & (x < x_at), axis=1) % 2) == 1
+
+
+def _region(camera: CameraModel, area_mm, margin_px: float = 4.0) -> _Region:
+    foot = camera.footprint_mm(margin_px)
     ax, ay = area_mm[0] / 2, area_mm[1] / 2
-    box = np.array([[-ax, -ay], [ax, -ay], [ax, ay], [-ax, ay]], np.float32)
-    area, inter = cv2.intersectConvexConvex(foot, box)
-    if area <= 0 or inter is None:
+    lo = np.maximum(foot.min(axis=0), (-ax, -ay))
+    hi = np.minimum(foot.max(axis=0), (ax, ay))
+    if np.any(hi - lo < 20.0):
         raise SceneError("the camera does not see the task area; aim it at the table centre")
-    return inter.reshape(-1, 2).astype(np.float64)
+    view = foot.astype(np.float32).reshape(-1, 1, 2)
+    # usable area: the box's share inside the view, on a 10 mm grid
+    gx, gy = np.meshgrid(np.arange(lo[0], hi[0], 10.0), np.arange(lo[1], hi[1], 10.0))
+    area = float(np.mean(_in_polygon(foot, np.column_stack([gx.ravel(), gy.ravel()])))) * float(np.prod(hi - lo))
+    return _Region(view, lo, hi, area)
 
 
-def _inside(poly: np.ndarray, points: np.ndarray) -> bool:
-    contour = poly.astype(np.float32).reshape(-1, 1, 2)
-    return all(cv2.pointPolygonTest(contour, (float(x), float(y)), False) >= 0 for x, y in points)
+def _inside(region: _Region, corners: np.ndarray) -> bool:
+    """Whether a card with these corners lies inside the region (its edges sampled, not just corners)."""
+    c = np.asarray(corners, float)  # (4, 2)
+    edge = (c[None] + (c[[1, 2, 3, 0]] - c)[None] * _EDGE_T[:, None, None]).reshape(-1, 2)  # (32, 2)
+    return region.contains(edge)
+
+
+_EDGE_T = np.linspace(0.0, 1.0, 8, endpoint=False)
 
 
 def _overlap(a: np.ndarray, b: np.ndarray) -> float:
@@ -114,14 +153,16 @@ def _angle(rng) -> float:
 
 
 def _scatter(rng, codes, size, region, gap=3.0) -> list[CardPlacement] | None:
-    lo, hi = region.min(axis=0), region.max(axis=0)
+    lo, hi = region.lo, region.hi
     placed: list[CardPlacement] = []
+    placed_corners: list[np.ndarray] = []
     for code in codes:
         for _ in range(150):
             card = CardPlacement(code, tuple(rng.uniform(lo, hi)), _angle(rng))
             corners = card_corners_mm(card, size)
-            if _inside(region, corners) and all(_overlap(_grown(card, size, gap), card_corners_mm(o, size)) == 0 for o in placed):
+            if _inside(region, corners) and all(_overlap(_grown(card, size, gap), o) == 0 for o in placed_corners):
                 placed.append(card)
+                placed_corners.append(corners)
                 break
         else:
             return None
@@ -130,7 +171,7 @@ def _scatter(rng, codes, size, region, gap=3.0) -> list[CardPlacement] | None:
 
 def _grid(rng, codes, size, region, loose: bool = False) -> list[CardPlacement] | None:
     """Rows and columns as a tidy user lays them; loose: jittered and turned, still not overlapping."""
-    lo, hi = region.min(axis=0) + 4, region.max(axis=0) - 4
+    lo, hi = region.lo + 4, region.hi - 4
     n = len(codes)
     span = hi - lo
     for _ in range(60):
@@ -178,7 +219,8 @@ def _neighbour(rng, base: CardPlacement, code: str, size, overlap: bool) -> Card
 
 def _clustered(rng, codes, size, region, overlap: bool) -> list[CardPlacement] | None:
     placed: list[CardPlacement] = []
-    lo, hi = region.min(axis=0), region.max(axis=0)
+    placed_corners: list[np.ndarray] = []
+    lo, hi = region.lo, region.hi
     for code in codes:
         for _ in range(300):
             if placed and rng.random() < 0.8:
@@ -189,8 +231,9 @@ def _clustered(rng, codes, size, region, overlap: bool) -> list[CardPlacement] |
             if not _inside(region, corners):
                 continue
             limit = 0.45 if overlap else 0.03  # share of a card's area another may cover
-            if all(_overlap(corners, card_corners_mm(o, size)) <= limit * size[0] * size[1] for o in placed):
+            if all(_overlap(corners, o) <= limit * size[0] * size[1] for o in placed_corners):
                 placed.append(card)
+                placed_corners.append(corners)
                 break
         else:
             return None
@@ -216,9 +259,9 @@ def _place_cut_card(rng, scene: Scene, camera: CameraModel, code: str, allow_ove
     return None
 
 
-def _distractors(rng, scene: Scene, region: np.ndarray) -> tuple[Distractor, ...]:
+def _distractors(rng, scene: Scene, region: _Region) -> tuple[Distractor, ...]:
     n = int(rng.choice([0, 1, 2, 3], p=[0.4, 0.3, 0.2, 0.1]))
-    lo, hi = region.min(axis=0) - 40, region.max(axis=0) + 40
+    lo, hi = region.lo - 40, region.hi + 40
     out = []
     for _ in range(n):
         kind = str(rng.choice(["coin", "pen", "die", "note", "eraser"], p=[0.35, 0.25, 0.15, 0.12, 0.13]))
@@ -238,6 +281,9 @@ def _distractors(rng, scene: Scene, region: np.ndarray) -> tuple[Distractor, ...
         for _ in range(60):
             dist = Distractor(kind, tuple(rng.uniform(lo, hi)), float(rng.uniform(0, 360)), size, col, int(rng.integers(1, 7)))
             ring = np.array(dist.center_mm) + dist.radius_mm() * np.c_[np.cos(np.linspace(0, 6.3, 24)), np.sin(np.linspace(0, 6.3, 24))]
+            edge = scene.table.edge_mm
+            if edge is not None and (ring.min(axis=0) < edge[:2]).any() or edge is not None and (ring.max(axis=0) > edge[2:]).any():
+                continue  # things lie on the table top, not beyond its edge
             probe = np.vstack([ring, [dist.center_mm]])
             if not any(inside_card(c, scene.card_size_mm, probe, 0.0).any() or _overlap(card_corners_mm(c, scene.card_size_mm), ring) > 0
                        for c in scene.cards):
@@ -264,26 +310,43 @@ def random_scene(seed: int, n_cards: int | None = None, layout: str = "scatter",
     if codes is not None:
         codes = tuple(parse_code(c).code for c in codes)
         n_cards = len(codes)
+    region = _region(camera, area_mm)
+    auto_count = n_cards is None
     if n_cards is None:
         n_cards = int(rng.integers(2, 21) if layout == "grid" else rng.choice(np.arange(1, 21), p=_count_weights()))
+        n_cards = min(n_cards, _capacity(region, card_size_mm, layout))  # a close camera sees few cards
     if not 0 <= n_cards <= 52 * (1 if distinct else 4):
         raise SceneError(f"n_cards = {n_cards} is out of range; use 0..52 distinct cards")
     if codes is None:
         codes = tuple(str(c) for c in rng.choice(ALL_CODES, n_cards, replace=not distinct))
     cut = n_cards > 0 and rng.random() < cut_probability
     main_codes = codes[:-1] if cut else codes  # the last card is the one across the image edge
-    region = _region(camera, area_mm)
     size = card_size_mm
-    cards = _layout(rng, layout, main_codes, size, region)
-    scene = Scene(tuple(cards), size, random_table(rng), random_lighting(rng), random_shadow(rng),
+    while True:
+        try:
+            cards = _layout(rng, layout, main_codes, size, region)
+            break
+        except SceneError:
+            if not auto_count or len(main_codes) <= 1:
+                raise
+            main_codes = main_codes[:-1]  # a drawn count may be too many for a close camera's view
+            codes = main_codes + codes[-1:] if cut else main_codes
+    table = random_table(rng)
+    if rng.random() < 0.3:  # the table top ends somewhere beyond the task area (seen only by wide views)
+        ax, ay = area_mm[0] / 2, area_mm[1] / 2
+        reach = rng.uniform(15.0, 160.0, 4)
+        dark = _bgr_from_hsv(rng.uniform(0, 1), rng.uniform(0, 0.4), rng.uniform(0.05, 0.35))
+        table = replace(table, edge_mm=(float(-ax - reach[0]), float(-ay - reach[1]), float(ax + reach[2]), float(ay + reach[3])),
+                        background_bgr=dark)
+    scene = Scene(tuple(cards), size, table, random_lighting(rng), random_shadow(rng),
                   _glare(rng, region), (), random_deck(rng), card_lift_mm=float(rng.uniform(0.6, 2.0)),
                   card_curl=float(rng.uniform(0.0, 0.05)), card_edge_shade=float(rng.uniform(0.04, 0.18)),
                   seed=int(seed), meta=(("layout", layout),))
     if cut:
         placed = _place_cut_card(rng, scene, camera, codes[-1], False) or _place_cut_card(rng, scene, camera, codes[-1], True)
-        if placed is None:  # nowhere at the edge: lay every card out inside the view instead
+        if placed is None and not auto_count:  # nowhere at the edge: lay every card out inside the view
             placed = scene.with_cards(_layout(rng, layout, codes, size, region))
-        scene = placed
+        scene = placed or scene  # (a drawn count just loses the card)
     return replace(scene, distractors=_distractors(rng, scene, region))
 
 
@@ -305,13 +368,20 @@ def _layout(rng, layout: str, codes, size, region) -> list[CardPlacement]:
     return cards
 
 
+def _capacity(region: _Region, size, layout: str) -> int:
+    """About how many cards the region holds comfortably in this layout (at least 1)."""
+    area = region.area_mm2
+    per_card = size[0] * size[1] * {"grid": 1.5, "scatter": 2.2, "touching": 1.6, "overlap": 1.1}[layout]
+    return max(1, int(area / per_card))
+
+
 def _count_weights() -> np.ndarray:
     w = np.array([1.0 if k <= 12 else 0.4 for k in range(1, 21)])
     return w / w.sum()
 
 
-def _glare(rng, region: np.ndarray) -> tuple[GlareSpot, ...]:
+def _glare(rng, region: _Region) -> tuple[GlareSpot, ...]:
     n = int(rng.choice([0, 1, 2], p=[0.45, 0.4, 0.15]))
-    lo, hi = region.min(axis=0), region.max(axis=0)
+    lo, hi = region.lo, region.hi
     return tuple(GlareSpot(tuple(float(v) for v in rng.uniform(lo, hi)), float(rng.uniform(25, 120)),
                            float(rng.uniform(0.05, 0.45))) for _ in range(n))

@@ -27,7 +27,8 @@ import numpy as np
 
 from cardbot.sim.camera_model import CameraModel, CameraModelError, default_camera, fit_focal_px, random_camera
 from cardbot.sim.card_face import RANK_STYLES, SUIT_STYLES, CardFaceError, FaceStyle, draw_face
-from cardbot.sim.render import CardTruth, Rendering, compute_truth, render
+from cardbot.sim.render import Rendering, render
+from cardbot.sim.truth import CardTruth, compute_truth
 from cardbot.sim.scene import (DISTRACTOR_KINDS, CardPlacement, Distractor, GlareSpot, Lighting, Scene,
                                SceneError, ShadowStyle, card_corners_mm)
 from cardbot.sim.scene_random import LAYOUTS, random_scene

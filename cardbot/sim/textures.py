@@ -36,6 +36,8 @@ class TableStyle:
     roughness: float = 1.0  # strength of the noise and of the cloth's wrinkles
     pattern: str = "blobs"  # for kind "pattern": one of PATTERN_KINDS
     seed: int = 0
+    edge_mm: tuple[float, float, float, float] | None = None  # table top (x0, y0, x1, y1) in table mm; None = endless
+    background_bgr: tuple[int, int, int] = (35, 38, 42)  # what lies beyond the edge (floor, out of focus)
 
     def __post_init__(self) -> None:
         if self.kind not in TABLE_KINDS:
@@ -44,6 +46,8 @@ class TableStyle:
             raise TextureError(f"unknown table pattern {self.pattern!r}; use one of {', '.join(PATTERN_KINDS)}")
         if self.scale_mm <= 0:
             raise TextureError("table scale_mm must be positive")
+        if self.edge_mm is not None and not (self.edge_mm[0] < self.edge_mm[2] and self.edge_mm[1] < self.edge_mm[3]):
+            raise TextureError(f"table edge_mm {self.edge_mm} must be (x0, y0, x1, y1) with x0 < x1 and y0 < y1")
 
 
 def fractal_noise(shape: tuple[int, int], cells: tuple[float, float], rng: np.random.Generator,

@@ -58,7 +58,7 @@ class SimWorld:
 
     def __init__(self, seed: int = 0, camera: Optional[CameraModel] = None, *, scene: Optional[Scene] = None,
                  base_offset_mm: float = 225.0, base_yaw_deg: float = 0.0, table_z_mm: float = -45.0,
-                 time_scale: float = 20.0, placement_noise_mm: float = 0.8, arm: Optional[Arm] = None,
+                 time_scale: float = 20.0, placement_noise_mm: float = 0.5, arm: Optional[Arm] = None,
                  grab_radius_mm: float = 15.0, task_area_mm=DEFAULT_TASK_AREA_MM):
         self.seed = int(seed)
         self.camera = camera or default_camera()
@@ -116,6 +116,17 @@ class SimWorld:
         for ax, ay in self.true_table_to_arm(grid):
             for z in (self.table_z_mm, self.table_z_mm + hover_mm, DEFAULT_LIMITS.travel_z_mm):
                 check_target(float(ax), float(ay), float(z))
+
+    def true_error_mm(self, px_to_arm_mm, step_mm: float = 5.0) -> tuple[float, float]:
+        """(RMS, max) in mm of a calibration's image -> arm mapping over a dense grid of the task
+        area: true image px (camera model, lens included) -> px_to_arm_mm -> compared with the
+        true arm position of the same table points."""
+        (x0, y0), (x1, y1) = self.task_area_mm
+        xs, ys = np.arange(x0, x1 + 1e-9, step_mm), np.arange(y0, y1 + 1e-9, step_mm)
+        grid = np.array([(x, y) for x in xs for y in ys])  # (G, 2) table mm
+        px = self.camera.table_to_image(grid)  # (G, 2)
+        err = np.linalg.norm(np.asarray(px_to_arm_mm(px)) - self.true_table_to_arm(grid), axis=1)  # (G,)
+        return float(np.sqrt(np.mean(err ** 2))), float(err.max())
 
     # ---- the scene ----
     @property

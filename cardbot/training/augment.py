@@ -4,6 +4,8 @@
   the scene and to the number tokens that name objects (counts like "two spaces" stay).
 - mirror_x / mirror_y: reflect the scene and both labels about the board's axis, swapping the
   direction words to match ("left" <-> "right"; "above" <-> "below").
+- translate: shift the scene and both labels by whole board pitches (1/6), keeping everything
+  on the board, for sentences that name no absolute place (edge, centre, table, ...).
 - word_dropout: replace tokens by <unk> (a regulariser, not label-exact but label-neutral).
 """
 
@@ -32,6 +34,8 @@ class AugmentConfig:
     renumber: bool = True
     mirror_x: bool = True
     mirror_y: bool = True
+    translate: bool = True
+    translate_step: float = 1.0 / 6.0  # shifts are whole multiples of this (the board pitch)
     word_dropout: float = 0.0  # probability a token becomes <unk>
 
     def to_dict(self) -> dict:
@@ -54,12 +58,21 @@ def swap_table(vocab: Vocabulary, pairs: list[tuple[str, str]]) -> torch.Tensor:
     return table
 
 
+# sentences with these words refer to the board itself, so the scene may not be shifted
+_ABSOLUTE = ["edge", "edges", "center", "centre", "centered", "centred", "middle", "table", "tables",
+             "board", "boards", "border", "grid", "corner", "corners", "halfway", "side", "sides", "screen"]
+
+
 class Augmenter:
     def __init__(self, vocab: Vocabulary, n_identities: int, config: AugmentConfig):
         self.config = config
         self.n = n_identities
         self.swap_x = swap_table(vocab, _SWAP_X)
         self.swap_y = swap_table(vocab, _SWAP_Y)
+        self.absolute = torch.zeros(len(vocab), dtype=torch.bool)  # (V,)
+        for w in _ABSOLUTE:
+            if w in vocab:
+                self.absolute[vocab.id(w)] = True
         # token id <-> object number (1..N_o); -1 where the token is not such a number
         self.number_of = torch.full((len(vocab),), -1, dtype=torch.long)
         self.id_of = torch.ones(n_identities + 1, dtype=torch.long)
@@ -90,8 +103,31 @@ class Augmenter:
             start[:, axis] *= sign
             end[:, axis] *= sign
             tokens = torch.where(flip[:, None], table[tokens], tokens)
+        if c.translate:
+            shift = self._shifts(pos, scene.mask, start, end, batch.has_end, gen)  # (B, 2)
+            shift = shift * (~self.absolute[tokens].any(1))[:, None]  # absolute sentences stay put
+            pos = pos + shift[:, None, :]
+            start, end = start + shift, end + shift * batch.has_end[:, None]
         if c.word_dropout > 0:
             drop = (torch.rand(tokens.shape, generator=gen) < c.word_dropout) & batch.token_mask
             tokens = torch.where(drop, torch.ones_like(tokens), tokens)
         return EncodedSet(tokens, batch.token_mask, batch.refs,
                           SceneTensors(pos, ident, scene.sizes, scene.mask), start, end, batch.has_end)
+
+    def _shifts(self, pos, mask, start, end, has_end, gen) -> torch.Tensor:
+        """A random whole-step shift per scene keeping objects and labels inside [-1, 1]: (B, 2)."""
+        big = torch.tensor(1e9)
+        pts_hi = torch.where(mask[..., None], pos, -big).amax(1)  # (B, 2)
+        pts_lo = torch.where(mask[..., None], pos, big).amin(1)  # (B, 2)
+        end_hi = torch.where(has_end[:, None], end, -big)
+        end_lo = torch.where(has_end[:, None], end, big)
+        hi = torch.maximum(torch.maximum(pts_hi, start), end_hi)  # (B, 2)
+        lo = torch.minimum(torch.minimum(pts_lo, start), end_lo)
+        step = self.config.translate_step
+        k_min = torch.ceil((-1.0 - lo) / step - 1e-6)  # (B, 2) most negative whole step allowed
+        k_max = torch.floor((1.0 - hi) / step + 1e-6)
+        k_max = torch.maximum(k_max, k_min)  # a scene that already spans the board gets 0
+        u = torch.rand(k_min.shape, generator=gen)
+        k = torch.floor(k_min + u * (k_max - k_min + 1)).clamp(max=k_max)
+        k = torch.where(k_min > 0, torch.zeros_like(k), torch.where(k_max < 0, torch.zeros_like(k), k))
+        return k * step

@@ -40,8 +40,6 @@ def encode_tokens(texts: Sequence[str], vocab: Vocabulary) -> tuple[torch.Tensor
     refs = torch.zeros(len(toks), t_max, dtype=torch.bool)
     unknown: list[str] = []
     for i, sent in enumerate(toks):
-        if not sent:
-            sent = []
         row, unk = vocab.encode([t.text for t in sent])
         unknown += unk
         ids[i, : len(row)] = torch.tensor(row, dtype=torch.long)

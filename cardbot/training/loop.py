@@ -29,7 +29,7 @@ from .encode import EncodedSet, encode
 
 @dataclass(frozen=True)
 class TrainConfig:
-    epochs: int = 30
+    epochs: int = 24
     batch_size: int = 32  # per process
     lr: float = 1e-3  # the paper's
     weight_decay: float = 1e-9  # the paper's
@@ -118,6 +118,9 @@ def train(train_examples: Sequence[Example], dev_examples: Sequence[Example], ou
     train_set, unknown_train = encode(train_examples, vocab, mcfg.n_identities)
     dev_set, unknown_dev = encode(dev_examples, vocab, mcfg.n_identities)
     augment = Augmenter(vocab, mcfg.n_identities, cfg.augment)
+    with torch.no_grad():  # the mirror tables travel with the weights (for tta_mirror)
+        model.swap_x.copy_(augment.swap_x)
+        model.swap_y.copy_(augment.swap_y)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     gen = torch.Generator().manual_seed(cfg.seed * 1000 + rank)
     epoch0, best, history, seconds = 0, -1.0, [], 0.0

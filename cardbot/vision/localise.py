@@ -33,7 +33,9 @@ class CardQuad:
     corners_px: np.ndarray  # (4, 2) float64, clockwise in the image (u right, v down)
     fill: float  # visible region area / quad area (1 = nothing hidden)
     cut: bool  # the card runs off the image edge
-    edge_support: float  # fraction of side samples that found a sharp edge (0..1)
+    edge_support: float  # fraction of the sides that locked onto a sharp edge (0..1)
+    kind: str = "region"  # where it came from: "region", "grid" (cell of touching cards),
+    # "partial" (extended under an occluder), "hole" (a court picture or a shadow-ringed card)
 
 
 CHROMA_WEIGHT = 1.2  # how much colourfulness (max - min channel) counts against whiteness
@@ -55,8 +57,10 @@ def _white_cast(lab: np.ndarray) -> float:
     return float(np.median(sub[:, :, 1][bright])) if np.any(bright) else 0.0
 
 
-def _face_mask(lab: np.ndarray) -> np.ndarray:
-    """(h, w) uint8 0/255: pixels bright and grey enough to be a card face."""
+def _face_mask(lab: np.ndarray) -> tuple:
+    """(mask, strict mask or None), (h, w) uint8 0/255: pixels bright and grey enough to be a
+    card face. The strict mask (plain Otsu) is there when it differs much from the mask: on a
+    pale table it keeps the whiter cards and drops the table."""
     l_chan = lab[:, :, 0].astype(np.float32)
     chroma = lab[:, :, 1].astype(np.float32)
     # Remove the global colour cast (warm light makes white cards yellowish) before the grey test.
@@ -73,7 +77,8 @@ def _face_mask(lab: np.ndarray) -> np.ndarray:
     local = cv2.GaussianBlur(cv2.dilate(tiny, np.ones((7, 7), np.uint8)), (0, 0), 2.0)
     local = cv2.resize(local, (w, h), interpolation=cv2.INTER_LINEAR).astype(np.float32)
     thr_map = np.minimum(thr, np.maximum(0.75 * local, 0.35 * thr))
-    return ((score > thr_map) * 255).astype(np.uint8)
+    strict = ((score > otsu) * 255).astype(np.uint8) if otsu > thr + 25 else None
+    return ((score > thr_map) * 255).astype(np.uint8), strict
 
 
 def _fill_holes(mask: np.ndarray, min_thickness: float = 1.5) -> np.ndarray:
@@ -90,16 +95,24 @@ def _fill_holes(mask: np.ndarray, min_thickness: float = 1.5) -> np.ndarray:
 
 
 def _region_masks(lab: np.ndarray) -> tuple:
-    """Two (h, w) uint8 masks of candidate card regions: the face mask cut along all edges, and
-    the face mask with holes filled cut along edges that are not those of the filled holes.
+    """(face mask, [masks of candidate card regions]), (h, w) uint8: the face mask cut along all
+    edges, and the face mask with holes filled cut along edges that are not those of the holes
+    (and the latter again for the strict face mask, when there is one).
 
     Low Canny thresholds so that a white card's border on a white table shows. The first mask
     is right for white tables; the second for court cards, whose thin white frame the first
     breaks into pieces (glyph edges near the border cut it), but it can leak on white tables
     where a glyph touches a border shadow. Quads from both are pooled and deduplicated.
     """
-    face = _face_mask(lab)
+    face, strict = _face_mask(lab)
     edges = cv2.Canny(cv2.GaussianBlur(lab[:, :, 0], (3, 3), 0), 12, 36, L2gradient=True)
+    out = _cut_masks(face, edges)
+    if strict is not None:
+        out += _cut_masks(strict, edges)[1:]
+    return face, out
+
+
+def _cut_masks(face: np.ndarray, edges: np.ndarray) -> list:
     kernel = np.ones((3, 3), np.uint8)
     plain = face & ~cv2.dilate(_bridge_seams(edges, face), kernel)
     # court cards: every hole filled (glyphs too), cut along the edges away from the holes,
@@ -109,7 +122,7 @@ def _region_masks(lab: np.ndarray) -> tuple:
     holes = cv2.dilate(filled & ~face, kernel)
     court = filled & ~cv2.dilate(_bridge_seams(edges & ~holes, filled), kernel)
     court = _fill_holes(cv2.morphologyEx(court, cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8)), 0.0)
-    return tuple(cv2.morphologyEx(m, cv2.MORPH_OPEN, kernel) for m in (plain, court))
+    return [cv2.morphologyEx(m, cv2.MORPH_OPEN, kernel) for m in (plain, court)]
 
 
 def _bridge_seams(edges: np.ndarray, face: np.ndarray) -> np.ndarray:
@@ -205,7 +218,7 @@ def order_clockwise(quad: np.ndarray) -> np.ndarray:
     return quad[np.argsort(ang)]
 
 
-SIDE_SAMPLES = 20  # edge samples per side
+SIDE_SAMPLES = 14  # edge samples per side
 
 
 def refine_quad(gray: np.ndarray, quad: np.ndarray, search_px: float, outward_px: float = 0.0,
@@ -241,7 +254,7 @@ def refine_quad(gray: np.ndarray, quad: np.ndarray, search_px: float, outward_px
     sub = np.where(np.abs(den) > 1e-6, 0.5 * (g0 - g2) / np.where(np.abs(den) > 1e-6, den, 1.0), 0.0)
     offset = s[0] + 0.5 * (j + 0.5 + np.clip(sub, -0.5, 0.5))  # (4, m) a diff sits between samples
     edge_pts = pts + offset[..., None] * n[:, None, :]  # (4, m, 2)
-    lines, locked = [], 0
+    lines, locked, sides_locked = [], 0, []
     for i in range(4):
         coarse = _line_through(p0[i] - outward_px * n[i], p1[i] - outward_px * n[i])
         if i in skip_sides or length[i] < 8 or ok[i].sum() < 0.5 * len(t):
@@ -252,6 +265,7 @@ def refine_quad(gray: np.ndarray, quad: np.ndarray, search_px: float, outward_px
             lines.append(coarse)
             continue
         locked += 1
+        sides_locked.append(i)
         lines.append(line)
     corners = []
     for i in range(4):
@@ -260,6 +274,7 @@ def refine_quad(gray: np.ndarray, quad: np.ndarray, search_px: float, outward_px
     out = np.array(corners)
     if np.max(np.linalg.norm(out - quad, axis=1)) > 3 * search_px + 2:
         return quad, 0.0
+    refine_quad.last_locked = tuple(sides_locked)  # which sides locked (for the size prior)
     return out, locked / 4
 
 
@@ -286,36 +301,39 @@ def _side_ratio(quad: np.ndarray) -> float:
     return float(min(a, b) / max(a, b, 1e-9))
 
 
-def _quad_iou(a: np.ndarray, b: np.ndarray) -> tuple:
-    """(intersection / union, intersection / smaller area) of two convex quads."""
-    if (a[:, 0].max() < b[:, 0].min() or b[:, 0].max() < a[:, 0].min()
-            or a[:, 1].max() < b[:, 1].min() or b[:, 1].max() < a[:, 1].min()):
-        return 0.0, 0.0
-    inter, _ = cv2.intersectConvexConvex(a.astype(np.float32), b.astype(np.float32))
-    area_a, area_b = _poly_area(a), _poly_area(b)
-    union = area_a + area_b - inter
-    return inter / max(union, 1e-9), inter / max(min(area_a, area_b), 1e-9)
-
-
-def _dedupe(quads: list) -> list:
+def _dedupe(quads: list, merge_near: bool = False) -> list:
     """Keep the best of quads that describe the same card (or a fragment inside another)."""
-    whole = [_poly_area(q.corners_px) for q in quads if q.fill >= GOOD_FILL]
-    if whole:  # a partly filled quad much bigger than a whole card is several cards merged
+    if not quads:
+        return []
+    areas = np.array([_poly_area(q.corners_px) for q in quads])
+    whole = areas[[q.fill >= GOOD_FILL for q in quads]]
+    if len(whole):  # a partly filled quad much bigger than a whole card is several cards merged
         limit = 1.6 * float(np.median(whole))
-        quads = [q for q in quads if q.fill >= GOOD_FILL or _poly_area(q.corners_px) <= limit]
-    ranked = sorted(quads, key=lambda q: -(q.fill + 0.5 * q.edge_support))
-    kept: list[CardQuad] = []
-    for q in ranked:
-        if all(max(_quad_iou(q.corners_px, k.corners_px)[0], _contained(q, k)) < 0.6 for k in kept):
-            kept.append(q)
-    return kept
-
-
-def _contained(q: CardQuad, k: CardQuad) -> float:
-    """How much of the smaller of the two lies inside the other, if q is the smaller."""
-    if _poly_area(q.corners_px) > _poly_area(k.corners_px):
-        return 0.0
-    return _quad_iou(q.corners_px, k.corners_px)[1]
+        keep = [i for i, q in enumerate(quads) if q.fill >= GOOD_FILL or areas[i] <= limit]
+        quads, areas = [quads[i] for i in keep], areas[keep]
+    boxes = np.array([[q.corners_px[:, 0].min(), q.corners_px[:, 1].min(),
+                       q.corners_px[:, 0].max(), q.corners_px[:, 1].max()] for q in quads])
+    centres = np.array([q.corners_px.mean(axis=0) for q in quads])
+    order = sorted(range(len(quads)), key=lambda i: -(quads[i].fill + 0.5 * quads[i].edge_support))
+    kept: list[int] = []
+    for i in order:
+        clash = False
+        for k in kept:
+            if (boxes[i, 0] > boxes[k, 2] or boxes[k, 0] > boxes[i, 2]
+                    or boxes[i, 1] > boxes[k, 3] or boxes[k, 1] > boxes[i, 3]):
+                continue
+            inter, _ = cv2.intersectConvexConvex(quads[i].corners_px.astype(np.float32),
+                                                 quads[k].corners_px.astype(np.float32))
+            iou = inter / max(areas[i] + areas[k] - inter, 1e-9)
+            inside = inter / max(areas[i], 1e-9) if areas[i] <= areas[k] else 0.0  # i is a fragment of k
+            # two readings of one card (say, long side across or along) share their centre
+            near = merge_near and np.linalg.norm(centres[i] - centres[k]) < 0.3 * math.sqrt(min(areas[i], areas[k]))
+            if max(iou, inside) >= 0.6 or near:
+                clash = True
+                break
+        if not clash:
+            kept.append(i)
+    return [quads[i] for i in kept]
 
 
 def find_card_quads(image_bgr: np.ndarray, h_img_to_table: np.ndarray | None = None,
@@ -331,8 +349,8 @@ def find_card_quads(image_bgr: np.ndarray, h_img_to_table: np.ndarray | None = N
         if scale < 1 else image_bgr
     sh, sw = small.shape[:2]
     lab = light_chroma(small)  # (sh, sw, 2)
-    masks = _region_masks(lab)
-    ctx = _Context(scale, (sw, sh), (w, h), masks[0], small, lab, _white_cast(lab), h_img_to_table, card_size_mm)
+    face, masks = _region_masks(lab)
+    ctx = _Context(scale, (sw, sh), (w, h), face, small, lab, _white_cast(lab), h_img_to_table, card_size_mm)
     coarse: list[CardQuad] = []
     for mask in masks:
         # CCOMP: cards inside a white table's region are holes of it, so take every outer boundary
@@ -346,7 +364,29 @@ def find_card_quads(image_bgr: np.ndarray, h_img_to_table: np.ndarray | None = N
         coarse.extend(_court_candidates(ctx))
     gray = cv2.cvtColor(image_bgr, cv2.COLOR_BGR2GRAY)  # full res, for refinement
     refined = [_refine(q, gray, ctx) for q in _dedupe(coarse)]
-    return _dedupe([q for q in refined if q is not None])
+    quads = _dedupe([q for q in refined if q is not None and _angles_ok(q.corners_px)], merge_near=True)
+    return quads if h_img_to_table is not None else _similar_sizes(quads)
+
+
+def _angles_ok(quad: np.ndarray, lo: float = 40.0, hi: float = 140.0) -> bool:
+    """Every corner of the quad between lo and hi degrees (a card seen up to ~45 deg oblique)."""
+    for i in range(4):
+        a, b, c = quad[i - 1], quad[i], quad[(i + 1) % 4]
+        u, v = a - b, c - b
+        cosang = float(u @ v / max(np.linalg.norm(u) * np.linalg.norm(v), 1e-9))
+        if not lo <= math.degrees(math.acos(max(-1.0, min(1.0, cosang)))) <= hi:
+            return False
+    return True
+
+
+def _similar_sizes(quads: list[CardQuad]) -> list[CardQuad]:
+    """Uncalibrated frames: the cards on one table look about the same size, so drop outlines
+    far smaller than the clean whole ones (fragments, pips, patches of pattern)."""
+    whole = [_poly_area(q.corners_px) for q in quads if q.fill >= GOOD_FILL and not q.cut]
+    if len(whole) < 2:
+        return quads
+    ref = float(np.median(whole))
+    return [q for q in quads if _poly_area(q.corners_px) >= (0.2 if q.cut else 0.3) * ref]
 
 
 @dataclass(frozen=True)
@@ -390,13 +430,51 @@ def _court_candidates(ctx: _Context) -> list[CardQuad]:
         short, long_ = sorted((ru, rv))
         if not (0.4 * wmm <= short <= 1.2 * wmm and 0.4 * hmm <= long_ <= 1.2 * hmm):
             continue
-        t = np.deg2rad(theta)
-        axis_u, axis_v = np.array([np.cos(t), np.sin(t)]), np.array([-np.sin(t), np.cos(t)])
-        half_u, half_v = (wmm / 2, hmm / 2) if ru <= rv else (hmm / 2, wmm / 2)
-        quad = _to_image(h_inv, _rect_corners((cx, cy), axis_u, axis_v, half_u, half_v))
-        out.append(CardQuad(order_clockwise(quad), 0.95, _touches_border(
-            quad, ctx.full_size[0], ctx.full_size[1], 1.0), 0.0))
+        # the picture's outline need not show how the card lies (an octagon, a figure): take
+        # the direction of the strongest straight edges around it as well, both ways round
+        angles = {round(float(theta), 1)}
+        edge_angle = _edge_direction_mm(c, ctx, h_inv)
+        if edge_angle is not None:
+            angles.add(round(edge_angle, 1))
+        for ang in angles:
+            t = np.deg2rad(ang)
+            axis_u, axis_v = np.array([np.cos(t), np.sin(t)]), np.array([-np.sin(t), np.cos(t)])
+            for half_u, half_v in ((wmm / 2, hmm / 2), (hmm / 2, wmm / 2)):
+                quad = _to_image(h_inv, _rect_corners((cx, cy), axis_u, axis_v, half_u, half_v))
+                out.append(CardQuad(order_clockwise(quad), 0.94, _touches_border(
+                    quad, ctx.full_size[0], ctx.full_size[1], 1.0), 0.0, "hole"))
     return out
+
+
+def _edge_direction_mm(hole: np.ndarray, ctx: _Context, h_inv: np.ndarray) -> float | None:
+    """Angle (deg, table frame, mod 90) of the dominant straight edges in a window around a
+    hole (working-scale contour), from a magnitude-weighted histogram of gradient angles."""
+    x, y, bw, bh = cv2.boundingRect(hole)
+    pad = max(bw, bh) // 2 + 4
+    x0, y0 = max(x - pad, 0), max(y - pad, 0)
+    x1, y1 = min(x + bw + pad, ctx.work_size[0]), min(y + bh + pad, ctx.work_size[1])
+    patch = ctx.lab[y0:y1, x0:x1, 0].astype(np.float32)
+    if patch.size < 16:
+        return None
+    gx = cv2.Sobel(patch, cv2.CV_32F, 1, 0, ksize=3)
+    gy = cv2.Sobel(patch, cv2.CV_32F, 0, 1, ksize=3)
+    mag = np.hypot(gx, gy)
+    strong = mag > max(20.0, float(np.percentile(mag, 85)))
+    if strong.sum() < 20:
+        return None
+    ang = np.degrees(np.arctan2(gy[strong], gx[strong])) % 90.0
+    hist, _ = np.histogram(ang, bins=45, range=(0, 90), weights=mag[strong])
+    hist = hist + 0.5 * (np.roll(hist, 1) + np.roll(hist, -1))
+    a_img = np.radians((np.argmax(hist) + 0.5) * 2.0)
+    # carry the image direction onto the table at the hole's centre
+    m = cv2.moments(hole)
+    if m["m00"] <= 0:
+        return None
+    c = np.array([m["m10"] / m["m00"], m["m01"] / m["m00"]]) / ctx.scale
+    pts = np.array([c, c + 20.0 * np.array([np.cos(a_img), np.sin(a_img)])])
+    t = cv2.perspectiveTransform(pts.reshape(1, -1, 2), ctx.h_img_to_table)[0]
+    d = t[1] - t[0]
+    return float(np.degrees(np.arctan2(d[1], d[0])))
 
 
 def _region_candidates(cnt: np.ndarray, ctx: _Context) -> list[CardQuad]:
@@ -434,12 +512,12 @@ def _sized_candidates(cnt: np.ndarray, ctx: _Context) -> list[CardQuad]:
         return [CardQuad(q, _coverage(q, contour_px), cut, 0.0)]
     if sized.kind == "grid":
         # touching cards are not hidden, but a grid cell only partly covered is no card
-        return [CardQuad(order_clockwise(q), 1.0, cut, 0.0) for q in sized.quads_px
+        return [CardQuad(order_clockwise(q), 1.0, cut, 0.0, "grid") for q in sized.quads_px
                 if _coverage(q, contour_px) > 0.85]
     if sized.kind == "partial":
         q = order_clockwise(sized.quads_px[0])
         visible = cv2.contourArea(contour_px.astype(np.float32)) / max(_poly_area(q), 1e-9)
-        return [CardQuad(q, float(min(visible, 0.9)), cut, 0.0)]
+        return [CardQuad(q, float(min(visible, 0.9)), cut, 0.0, "partial")]
     # an irregular region (cards overlapping at odd angles): try watershed pieces by size
     out = []
     for c in _split_region(cnt, ctx.small_bgr):
@@ -449,7 +527,8 @@ def _sized_candidates(cnt: np.ndarray, ctx: _Context) -> list[CardQuad]:
         sub = classify_region(piece_px, ctx.h_img_to_table, ctx.card_size_mm, ctx.face_test)
         if sub.kind in ("card", "partial"):
             fill = 1.0 if sub.kind == "card" else 0.85
-            out.append(CardQuad(order_clockwise(sub.quads_px[0]), fill, _region_cut(c, ctx), 0.0))
+            out.append(CardQuad(order_clockwise(sub.quads_px[0]), fill, _region_cut(c, ctx), 0.0,
+                                "region" if sub.kind == "card" else "partial"))
     return out
 
 
@@ -494,8 +573,10 @@ def _refine(q: CardQuad, gray: np.ndarray, ctx: _Context) -> CardQuad | None:
     # the region sits about 2 working px inside the true edge: search past that, then finely
     refined, _ = refine_quad(gray, quad, 3.0 / scale + 2.0, 2.0 / scale, skip)
     refined, support = refine_quad(gray, refined, 2.0, 0.0, skip)
+    if ctx.h_img_to_table is not None and 0.25 < support < 1.0:
+        refined = _complete_by_size(refined, getattr(refine_quad, "last_locked", ()), ctx)
     cut = q.cut or _touches_border(refined, w, h, 1.0)
-    out = CardQuad(order_clockwise(refined), q.fill, cut, support)
+    out = CardQuad(order_clockwise(refined), q.fill, cut, support, q.kind)
     if ctx.h_img_to_table is not None:
         from .size_prior import table_sides_mm
 
@@ -503,16 +584,47 @@ def _refine(q: CardQuad, gray: np.ndarray, ctx: _Context) -> CardQuad | None:
         wmm, hmm = ctx.card_size_mm
         if not cut and (abs(a / wmm - 1) > 0.2 or abs(b / hmm - 1) > 0.2):
             return None
-    # a card has straight edges: an imperfect region must sit on at least two, a grid cell
-    # (touching cards, whose shared sides can be faint) on one
-    if q.fill < GOOD_FILL and support < 0.5 or support < 0.25 and not cut and q.fill < 0.97:
+    # a card has straight edges: a region that is no clean quad, a partly hidden card or a
+    # rectangle guessed from the card size must sit on at least two of them, a grid cell
+    # (touching cards, whose shared sides can be faint) on one; a clean quad region needs
+    # none (a white card on a white table shows hardly any edge)
+    guessed = q.kind in ("grid", "hole")
+    need = 0.25 if q.kind == "grid" else (0.5 if guessed or q.kind == "partial" or q.fill < GOOD_FILL else 0.0)
+    if support < need and not cut:
         return None
-    if not _margin_is_card(out.corners_px, ctx, support):
+    if not _margin_is_card(out.corners_px, ctx, support, need_contrast=guessed or q.fill < GOOD_FILL):
         return None
     return out
 
 
-def _margin_is_card(quad_px: np.ndarray, ctx: _Context, support: float) -> bool:
+def _complete_by_size(quad: np.ndarray, locked: tuple, ctx: _Context) -> np.ndarray:
+    """Rebuild the sides that found no edge (hidden, or blurred into a neighbour) from a corner
+    where two sides did, using the card's known size on the table."""
+    from .size_prior import _to_image, _to_table
+
+    t = _to_table(ctx.h_img_to_table, quad)  # (4, 2) mm; side i runs from corner i to i+1
+    wmm, hmm = ctx.card_size_mm
+    for k in range(4):
+        a, b = (k - 1) % 4, k  # the two sides meeting at corner k
+        if a in locked and b in locked:
+            along_b = t[(k + 1) % 4] - t[k]
+            along_a = t[(k - 1) % 4] - t[k]
+            lb, la = np.linalg.norm(along_b), np.linalg.norm(along_a)
+            if lb < 1e-6 or la < 1e-6:
+                return quad
+            ub, ua = along_b / lb, along_a / la
+            # which of the card's sides is which: the pairing closer to the measured lengths
+            pair = (wmm, hmm) if abs(lb - wmm) + abs(la - hmm) <= abs(lb - hmm) + abs(la - wmm) else (hmm, wmm)
+            rect = np.empty((4, 2))
+            rect[k] = t[k]
+            rect[(k + 1) % 4] = t[k] + ub * pair[0]
+            rect[(k - 1) % 4] = t[k] + ua * pair[1]
+            rect[(k + 2) % 4] = t[k] + ub * pair[0] + ua * pair[1]
+            return _to_image(np.linalg.inv(ctx.h_img_to_table), rect)
+    return quad
+
+
+def _margin_is_card(quad_px: np.ndarray, ctx: _Context, support: float, need_contrast: bool) -> bool:
     """A card's white margin is grey (low chroma) and, unless its edges are sharp, brighter
     than what lies just outside it (paper, sticky notes and table patches fail this)."""
     q = np.asarray(quad_px) * ctx.scale
@@ -536,6 +648,8 @@ def _margin_is_card(quad_px: np.ndarray, ctx: _Context, support: float) -> bool:
     inner, outer = sample(band_in), sample(band_out)
     if np.median(inner[:, 1]) > ctx.cast + 30:
         return False
+    if not need_contrast:
+        return True
     contrast = float(np.median(inner[:, 0]) - np.median(outer[:, 0]))
     return support >= 0.5 or contrast > 10
 

@@ -39,6 +39,8 @@ class TrainConfig:
     lr: float = 2e-3  # peak AdamW learning rate (cosine decay, short warm-up)
     weight_decay: float = 1e-4
     n_styles: int = 28  # random deck styles drawn for training (x 52 faces each)
+    synthetic_per_card: int = 16  # extra corners per card in system fonts (synth_index), 0 = none
+    init: str = ""  # start from this checkpoint's weights ("" = from scratch)
     val_samples: int = 3000  # held-out crops from decks not used for training
     seed: int = 0
     threads: int = 1  # torch threads (other jobs share this machine's cores)
@@ -61,10 +63,12 @@ def random_face_style(rng: np.random.Generator):
 
 
 class FaceBank:
-    """Top strips (BGRA, STRIP_MM of card) of every card in a set of random decks."""
+    """Top strips (BGRA, STRIP_MM of card) of every card in a set of random decks, plus
+    synthetic corners in other typefaces (synth_index)."""
 
-    def __init__(self, n_styles: int, seed: int):
+    def __init__(self, n_styles: int, seed: int, synthetic_per_card: int = 0):
         from ..sim.card_face import draw_face
+        from .synth_index import synthetic_strip
 
         rng = np.random.default_rng(seed)
         self.styles = [random_face_style(rng) for _ in range(n_styles)]
@@ -75,6 +79,11 @@ class FaceBank:
                 for si, suit in enumerate(SUITS):
                     face = draw_face(rank + suit, style, CARD_MM, FACE_PX_PER_MM)
                     self.strips.append((np.ascontiguousarray(face[:strip_px]), ri, si, style.four_index))
+        for _ in range(synthetic_per_card):
+            for ri, rank in enumerate(RANKS):
+                for si, suit in enumerate(SUITS):
+                    strip, four = synthetic_strip(rank, suit, rng, FACE_PX_PER_MM, CARD_MM, STRIP_MM)
+                    self.strips.append((strip, ri, si, four))
 
 
 def _background(rng: np.random.Generator, shape: tuple[int, int]) -> np.ndarray:
@@ -201,8 +210,9 @@ def train(out_path: Path, config: TrainConfig, log=print) -> dict:
     cv2.setNumThreads(1)
     torch.manual_seed(config.seed)
     t0 = time.time()
-    bank = FaceBank(config.n_styles, config.seed)
-    val_bank = FaceBank(max(4, config.n_styles // 6), config.seed + 10_000)  # unseen decks
+    bank = FaceBank(config.n_styles, config.seed, config.synthetic_per_card)
+    val_bank = FaceBank(max(4, config.n_styles // 6), config.seed + 10_000,
+                        max(1, config.synthetic_per_card // 6) if config.synthetic_per_card else 0)  # unseen decks
     val_rng = np.random.default_rng(config.seed + 20_000)
     val = make_batch(val_bank, val_rng, config.val_samples)
     log(f"faces drawn ({len(bank.strips)} train, {len(val_bank.strips)} val) in {time.time() - t0:.0f} s")
@@ -210,6 +220,11 @@ def train(out_path: Path, config: TrainConfig, log=print) -> dict:
     pool_crops, pool_ranks, pool_suits = make_batch(bank, rng, config.pool)
     log(f"pool of {config.pool} crops drawn ({time.time() - t0:.0f} s)")
     model = IndexNet()
+    if config.init:
+        from .index_net import model_from_checkpoint
+
+        model = model_from_checkpoint(torch.load(config.init, map_location="cpu", weights_only=True))
+        log(f"starting from {config.init}")
     opt = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     warm = max(1, config.steps // 40)
     sched = torch.optim.lr_scheduler.LambdaLR(

@@ -1,0 +1,195 @@
+"""Card-detector benchmark on virtual-tabletop scenes it was not developed on; also its speed.
+
+    python benchmarks/bench_detect.py            # 500 scenes, seeds 700000.., all four layouts
+    python benchmarks/bench_detect.py --quick    # 10 scenes (what the test runs)
+    python benchmarks/bench_detect.py --cache /tmp/renders   # keep renders for reruns
+
+Scenes use seeds from 700000 (development used seeds below 2000): so their tables, textures,
+decks, lighting and cameras (random_camera, up to 30 deg tilt, 1280x720) were never looked at.
+The detector gets the camera's image->table homography, as a calibrated cardbot would.
+
+Scoring (each detection is matched to the nearest unmatched true card centre within 15 px):
+- counted cards: visible_fraction >= 0.5 (at least half the face can be seen; a card hidden
+  more than that is not expected to be found; recall for the rest is reported separately).
+- recall: counted cards matched / counted cards.
+- precision: detections matched to any true card (counted or not) / detections.
+- identity accuracy: found counted cards whose code is right / found counted cards whose index
+  is readable (not cut, visible_fraction >= 0.9); "unknown" counts as not right; the share of
+  confidently wrong codes is reported too.
+- centre error: px between detected and true centre, found cards neither cut nor occluded.
+- time: median wall time of detect() per frame (identification included, torch 1 thread).
+"""
+
+from __future__ import annotations
+
+import argparse
+import pickle
+import statistics
+import sys
+import time
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+SEED_BASE = 700_000
+MATCH_PX = 15.0
+COUNT_VISIBLE = 0.5
+READABLE_VISIBLE = 0.9
+
+
+def scene_frame(seed: int, cache: Path | None):
+    """(image_bgr, truth cards, image->table homography, layout) of benchmark scene `seed`."""
+    if cache is not None:
+        path = cache / f"{seed}.pkl"
+        if path.exists():
+            with path.open("rb") as f:
+                return pickle.load(f)
+    from cardbot.sim.tabletop import LAYOUTS, random_camera, random_scene, render
+
+    layout = LAYOUTS[seed % len(LAYOUTS)]
+    cam = random_camera(seed)
+    r = render(random_scene(seed, layout=layout, camera=cam), cam, seed)
+    item = (r.image_bgr, r.cards, np.linalg.inv(cam.homography_table_to_image()), layout)
+    if cache is not None:
+        cache.mkdir(parents=True, exist_ok=True)
+        with (cache / f"{seed}.pkl").open("wb") as f:
+            pickle.dump(item, f)
+    return item
+
+
+def match(dets, truth) -> dict:
+    """truth index -> detection index, greedy nearest centre within MATCH_PX."""
+    pairs = []
+    for i, d in enumerate(dets):
+        for j, t in enumerate(truth):
+            dist = float(np.hypot(d.center_px[0] - t.center_px[0], d.center_px[1] - t.center_px[1]))
+            if dist < MATCH_PX:
+                pairs.append((dist, i, j))
+    used_d, out = set(), {}
+    for dist, i, j in sorted(pairs):
+        if i not in used_d and j not in out:
+            used_d.add(i)
+            out[j] = i
+    return out
+
+
+def run(n: int, cache: Path | None, render_only: bool = False) -> dict:
+    import cv2
+    import torch
+
+    torch.set_num_threads(1)
+    cv2.setNumThreads(1)
+    from cardbot.vision.detector import detect
+    from cardbot.vision.identify import load_identifier
+
+    ident = None if render_only else load_identifier()
+    c: Counter = Counter()
+    errors, times, wrong = [], [], []
+    for k in range(n):
+        seed = SEED_BASE + k
+        image, truth, h_i2t, layout = scene_frame(seed, cache)
+        if render_only:
+            continue
+        t0 = time.perf_counter()
+        dets = detect(image, h_i2t, identifier=ident)
+        times.append(time.perf_counter() - t0)
+        m = match(dets, truth)
+        c["detections"] += len(dets)
+        c["matched_detections"] += len(m)
+        for j, t in enumerate(truth):
+            counted = t.visible_fraction >= COUNT_VISIBLE
+            key = "counted" if counted else "hidden"
+            c[key] += 1
+            c[f"{key}_{layout}"] += 1
+            if j not in m:
+                continue
+            d = dets[m[j]]
+            c[f"{key}_found"] += 1
+            c[f"{key}_{layout}_found"] += 1
+            if not t.cut and not t.occluded:
+                errors.append(float(np.hypot(d.center_px[0] - t.center_px[0], d.center_px[1] - t.center_px[1])))
+            if counted and not t.cut and t.visible_fraction >= READABLE_VISIBLE:
+                c["id_n"] += 1
+                if d.card == t.code:
+                    c["id_ok"] += 1
+                elif d.card == "unknown":
+                    c["id_unknown"] += 1
+                else:
+                    c["id_wrong"] += 1
+                    wrong.append((seed, t.code, d.card, round(d.confidence, 2)))
+            if t.cut:
+                c["cut_found"] += 1
+                c["cut_flagged"] += "cut" in d.flags
+    if render_only:
+        return {}
+    res = {
+        "scenes": n,
+        "recall": c["counted_found"] / max(c["counted"], 1),
+        "precision": c["matched_detections"] / max(c["detections"], 1),
+        "identity_accuracy": c["id_ok"] / max(c["id_n"], 1),
+        "identity_wrong": c["id_wrong"] / max(c["id_n"], 1),
+        "identity_unknown": c["id_unknown"] / max(c["id_n"], 1),
+        "median_centre_error_px": statistics.median(errors) if errors else float("nan"),
+        "p90_centre_error_px": float(np.percentile(errors, 90)) if errors else float("nan"),
+        "median_time_ms": 1000 * statistics.median(times),
+        "counted_cards": c["counted"],
+        "hidden_cards_found": f"{c['hidden_found']}/{c['hidden']}",
+        "cut_flagged": f"{c['cut_flagged']}/{c['cut_found']}",
+        "per_layout_recall": {lay: f"{c[f'counted_{lay}_found']}/{c[f'counted_{lay}']}"
+                              for lay in ("scatter", "grid", "touching", "overlap")},
+        "wrong_examples": wrong[:12],
+        "weights": str(ident.path),
+    }
+    return res
+
+
+def write_report(res: dict, path: Path, command: str) -> None:
+    lines = ["# Card detector on the virtual tabletop", "",
+             f"Command: `{command}`", "",
+             f"{res['scenes']} scenes (seeds {SEED_BASE}..{SEED_BASE + res['scenes'] - 1}, layouts cycling "
+             "scatter/grid/touching/overlap, random cameras up to 30 deg tilt, 1280x720), "
+             f"weights `{Path(res['weights']).name}`. Definitions: see the docstring of benchmarks/bench_detect.py.",
+             "", "| metric | value | target |", "|---|---|---|",
+             f"| card recall (visible >= 50 %) | {res['recall']:.4f} | >= 0.995 |",
+             f"| precision | {res['precision']:.4f} | >= 0.995 |",
+             f"| identity accuracy (found, readable) | {res['identity_accuracy']:.4f} | >= 0.99 |",
+             f"| confidently wrong identity | {res['identity_wrong']:.4f} | |",
+             f"| reported unknown | {res['identity_unknown']:.4f} | |",
+             f"| median centre error | {res['median_centre_error_px']:.3f} px | < 1 px |",
+             f"| 90th pct centre error | {res['p90_centre_error_px']:.3f} px | |",
+             f"| median detect time per frame | {res['median_time_ms']:.1f} ms | <= 25 ms |",
+             "", f"Counted cards: {res['counted_cards']}; more-hidden cards found anyway: {res['hidden_cards_found']}; "
+             f"found cut cards flagged cut: {res['cut_flagged']}.", "",
+             "Recall per layout: " + ", ".join(f"{k} {v}" for k, v in res["per_layout_recall"].items()), "",
+             "Some wrong identities (seed, true, detected, confidence): " + str(res["wrong_examples"]), ""]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("\n".join(lines))
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--n", type=int, default=500, help="number of scenes")
+    ap.add_argument("--quick", action="store_true", help="10 scenes, report not written unless --out")
+    ap.add_argument("--cache", type=Path, default=None, help="folder to keep rendered scenes in")
+    ap.add_argument("--render-only", action="store_true", help="only fill the cache")
+    ap.add_argument("--out", type=Path, default=None, help="report path (default results/detect.md)")
+    args = ap.parse_args(argv)
+    n = 10 if args.quick else args.n
+    res = run(n, args.cache, args.render_only)
+    if args.render_only:
+        return 0
+    for k, v in res.items():
+        print(f"{k}: {v}")
+    out = args.out or (None if args.quick else ROOT / "benchmarks" / "results" / "detect.md")
+    if out is not None:
+        write_report(res, out, "python benchmarks/bench_detect.py " + " ".join(argv if argv is not None else sys.argv[1:]))
+        print(f"wrote {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,149 @@
+"""The card detector on golden virtual-tabletop frames (tests/data/vision, see make_golden.py)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from cardbot.cards import ALL_CODES, UNKNOWN
+from cardbot.vision.detector import Detection, card_angle_deg, detect, diagonal_centre, upright_corners
+from cardbot.vision.identify import DEFAULT_WEIGHTS
+
+DATA = Path(__file__).resolve().parent / "data" / "vision"
+pytestmark = pytest.mark.skipif(not DEFAULT_WEIGHTS.exists(), reason="shipped identifier weights missing")
+
+
+def load(name: str):
+    image = cv2.imread(str(DATA / f"{name}.jpg"))
+    truth = json.loads((DATA / f"{name}.json").read_text())
+    return image, truth["cards"], np.array(truth["image_to_table"])
+
+
+def nearest(dets: list[Detection], centre) -> tuple[Detection | None, float]:
+    if not dets:
+        return None, float("inf")
+    dists = [float(np.hypot(d.center_px[0] - centre[0], d.center_px[1] - centre[1])) for d in dets]
+    k = int(np.argmin(dists))
+    return dets[k], dists[k]
+
+
+@pytest.fixture(scope="module")
+def golden():
+    out = {}
+    for name in ("scatter_overhead", "touching_oblique", "grid_oblique", "scatter_cut"):
+        image, cards, h = load(name)
+        out[name] = (image, cards, h, detect(image, h))
+    return out
+
+
+@pytest.mark.parametrize("name", ["scatter_overhead", "touching_oblique", "grid_oblique"])
+def test_every_visible_card_found_on_its_edges(golden, name):
+    image, cards, h, dets = golden[name]
+    whole = [c for c in cards if c["visible_fraction"] >= 0.9 and not c["cut"]]
+    errors = []
+    for c in whole:
+        d, dist = nearest(dets, c["center_px"])
+        assert dist < 3.0, f"{name}: {c['code']} at {c['center_px']} not found (nearest {dist:.1f} px)"
+        errors.append(dist)
+        # every corner on the true corner (either way round: a card face looks the same at 180 deg)
+        true = np.array(c["corners_px"])
+        corner_err = min(np.abs(np.roll(true, k, axis=0) - d.corners_px).max() for k in (0, 2))
+        assert corner_err < 4.0, f"{name}: {c['code']} corners off by {corner_err:.1f} px"
+    assert np.median(errors) < 1.0
+
+
+@pytest.mark.parametrize("name", ["scatter_overhead", "touching_oblique", "grid_oblique"])
+def test_no_false_cards(golden, name):
+    image, cards, h, dets = golden[name]
+    for d in dets:
+        _, dist = nearest([d], min((c["center_px"] for c in cards),
+                                   key=lambda p: np.hypot(p[0] - d.center_px[0], p[1] - d.center_px[1])))
+        assert dist < 15.0, f"{name}: detection at {d.center_px} matches no card"
+
+
+def test_identities_on_golden_frames(golden):
+    right = total = wrong = 0
+    for name in ("scatter_overhead", "touching_oblique", "grid_oblique"):
+        _, cards, _, dets = golden[name]
+        for c in cards:
+            if c["visible_fraction"] < 0.9 or c["cut"]:
+                continue
+            d, dist = nearest(dets, c["center_px"])
+            total += 1
+            right += d.card == c["code"]
+            wrong += d.card not in (c["code"], UNKNOWN)
+    assert right / total >= 0.9, f"{right}/{total} cards read right"
+    assert wrong <= 1, f"{wrong} cards read confidently wrong"
+
+
+def test_cut_card_is_flagged(golden):
+    image, cards, h, dets = golden["scatter_cut"]
+    cut = [c for c in cards if c["cut"]]
+    assert cut, "the golden cut frame must contain a cut card"
+    for c in cut:
+        d, dist = nearest(dets, c["center_px"])
+        if d is not None and dist < 40:
+            assert "cut" in d.flags
+    for d in dets:
+        if d.corners_px[:, 0].min() > 5:
+            assert "cut" not in d.flags, f"{d.card} at {d.center_px} is inside the frame but flagged cut"
+
+
+def test_table_centre_and_angle_follow_the_homography(golden):
+    image, cards, h, dets = golden["touching_oblique"]
+    for d in dets:
+        p = cv2.perspectiveTransform(np.array([[d.center_px]], np.float64), h)[0, 0]
+        assert np.allclose(d.center_mm, p, atol=1e-6)
+        assert -90.0 < d.angle_deg <= 90.0
+
+
+def test_to_json_is_the_cli_object(golden):
+    _, _, h, dets = golden["scatter_overhead"]
+    obj = dets[0].to_json()
+    assert set(obj) == {"card", "center_px", "corners_px", "angle_deg", "confidence", "flags", "center_mm"}
+    assert obj["card"] in ALL_CODES + (UNKNOWN,)
+    assert len(obj["corners_px"]) == 4 and all(len(p) == 2 for p in obj["corners_px"])
+    json.dumps(obj)  # plain JSON types only
+    plain = detect(load("scatter_overhead")[0])[0].to_json()
+    assert "center_mm" not in plain
+
+
+def test_rotating_the_frame_rotates_the_cards(golden):
+    image, cards, h, dets = golden["scatter_overhead"]
+    turned = cv2.rotate(image, cv2.ROTATE_90_COUNTERCLOCKWISE)  # (u, v) -> (v, W-1-u)
+    w = image.shape[1]
+    moved = detect(turned)
+    found = 0
+    for d in dets:
+        if d.card == UNKNOWN:
+            continue
+        target = (d.center_px[1], w - 1 - d.center_px[0])
+        m, dist = nearest(moved, target)
+        assert dist < 2.0
+        found += m.card == d.card
+        # a card turned 90 deg counter-clockwise with the frame: its angle moves by 90 (mod 180)
+        img_angle = card_angle_deg(d.corners_px, None)
+        diff = (m.angle_deg - img_angle - 90.0) % 180.0
+        assert min(diff, 180.0 - diff) < 2.0
+    assert found >= 0.9 * len([d for d in dets if d.card != UNKNOWN])
+
+
+def test_upright_corners_and_angle_pure():
+    # a portrait card, clockwise from its bottom-left corner in the image (v down)
+    quad = np.array([[10.0, 100.0], [10.0, 10.0], [70.0, 10.0], [70.0, 100.0]])
+    c = upright_corners(quad, None)
+    assert np.allclose(c, [[10, 10], [70, 10], [70, 100], [10, 100]])  # TL, TR, BR, BL
+    assert card_angle_deg(c, None) == pytest.approx(0.0)
+    assert np.allclose(diagonal_centre(c), [40, 55])
+    # turned 30 deg counter-clockwise as seen in the image
+    t = np.radians(30)
+    rot = np.array([[np.cos(t), np.sin(t)], [-np.sin(t), np.cos(t)]])  # CCW on screen (v down)
+    turned = (quad - [40, 55]) @ rot.T + [40, 55]
+    assert card_angle_deg(upright_corners(turned, None), None) == pytest.approx(30.0)
+    # landscape: the angle is reported in (-90, 90]
+    side = (quad - [40, 55]) @ np.array([[0, 1], [-1, 0]]).T + [40, 55]
+    assert card_angle_deg(upright_corners(side, None), None) == pytest.approx(90.0)
