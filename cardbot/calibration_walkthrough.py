@@ -106,7 +106,7 @@ def default_points_arm(n: int, area: tuple[float, float, float, float]) -> list[
     if n < MIN_POINTS:
         raise CalibrationError(f"--points {n}: need at least {MIN_POINTS} points for a homography")
     x0, y0, x1, y1 = area
-    cols = max(2, int(round(math.sqrt(n * (y1 - y0) / max(x1 - x0, 1e-9)))))
+    cols = min(max(2, int(round(math.sqrt(n * (y1 - y0) / max(x1 - x0, 1e-9))))), n // 2)  # two full rows
     rows = max(2, math.ceil(n / cols))
     pts = []
     for r in range(rows):

@@ -146,6 +146,24 @@ def card_name(code: str) -> str:
     return f"{_RANK_WORDS.get(c.rank, c.rank)} of {SUIT_NAMES[c.suit]}"
 
 
+def table_card(detection, calibration: Calibration) -> TableCard:
+    """A detection (cardbot.vision.detector.Detection: card, center_px, corners_px TL TR BR BL,
+    flags) on the table. Centre and angle are measured through the calibration (the diagonals'
+    crossing maps to the centre under a homography), whatever frame the detector reported."""
+    center_mm = calibration.px_to_table(np.asarray([detection.center_px], dtype=np.float64))[0]  # (2,)
+    tl, tr, br, bl = calibration.px_to_table(np.asarray(detection.corners_px, dtype=np.float64))  # (4, 2)
+    up = (tl + tr) / 2 - (bl + br) / 2  # the card's own up direction on the table
+    angle = _half_turn(math.degrees(math.atan2(-up[0], up[1])))  # 0 = upright, counter-clockwise positive
+    return TableCard(str(detection.card), (float(center_mm[0]), float(center_mm[1])), angle,
+                     tuple(detection.flags))
+
+
+def placement_error(plan: Plan, after: TableCard) -> tuple[float, float]:
+    """(distance mm, angle deg in [-90, 90]) of where the card ended from where it was meant to go."""
+    distance = math.dist(after.center_mm, plan.place_mm)
+    return distance, _half_turn(after.angle_deg - plan.place_angle_deg)
+
+
 def limits_for(calibration: Calibration, limits: SafetyLimits = DEFAULT_LIMITS) -> SafetyLimits:
     """The limits with the calibration's task area (mapped to the arm frame) when they have none.
     Build the arm with these too, so the backend checks the same area as the planner."""
@@ -220,6 +238,9 @@ def check_plan(plan: Plan, limits: SafetyLimits, start_pose: tuple[float, float,
     """Every waypoint and every move between consecutive ones passes the safety checks, or Refusal."""
     previous = None
     for w in plan.waypoints:
+        if w.suction not in SUCTION_STATES or w.mode not in ("jump", "movj", "movl") or w.frame != "arm":
+            raise Refusal(f"the plan's waypoint {w.label!r} is malformed (suction {w.suction!r}, mode {w.mode!r}, "
+                          f"frame {w.frame!r}); plan the move again", limit="plan")
         subject = _subject(plan, w.label)
         try:
             check_target(*w.xyzr(), limits=limits)

@@ -21,7 +21,6 @@ import datetime as dt
 import hashlib
 import json
 import platform
-import shutil
 import sqlite3
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -158,7 +157,7 @@ def to_jsonable(value: Any) -> Any:
         return str(value)
     if value is None or isinstance(value, (str, int, float, bool)):
         return value
-    raise SessionLogError(f"cannot log a {type(value).__name__} as JSON; pass plain data or a dataclass")
+    raise SessionLogError(f"cannot log a value of type {type(value).__name__} as JSON; pass plain data or a dataclass")
 
 
 class SessionLog:
@@ -335,8 +334,8 @@ class SessionLog:
         items = self.interactions(session_id)
         with SessionLog.open(target) as out:
             with out._transaction():
-                out._conn.execute("INSERT INTO sessions (id, started, kind, cardbot_version, host) VALUES (?, ?, ?, ?, ?)",
-                                  dataclasses.astuple(info[0])[:5])
+                out._conn.execute("INSERT INTO sessions (id, started, kind, cardbot_version, host) "
+                                  "VALUES (?, ?, ?, ?, ?)", dataclasses.astuple(info[0])[:5])
                 for it in items:
                     out._copy_interaction(self, it, session_id, keep_id=True)
         return target
@@ -481,7 +480,8 @@ def _migrate(conn: sqlite3.Connection, path: Path, migrations: Sequence[tuple[st
             raise SessionLogError(f"migration name {name!r} must be letters, digits and underscores")
     for seq, (name, sql) in enumerate(migrations[len(applied):], start=len(applied) + 1):
         now = dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds")
-        script = f"BEGIN IMMEDIATE;\n{sql}\nINSERT INTO migrations (seq, name, applied) VALUES ({seq}, '{name}', '{now}');\nCOMMIT;"
+        record = f"INSERT INTO migrations (seq, name, applied) VALUES ({seq}, '{name}', '{now}');"
+        script = f"BEGIN IMMEDIATE;\n{sql}\n{record}\nCOMMIT;"  # one transaction: all of it or none
         try:
             conn.executescript(script)
         except BaseException:

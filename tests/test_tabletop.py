@@ -83,6 +83,9 @@ def test_overlap_truth_and_z_order():
     assert tb.occluded and tb.covered_by == ("Qh",) and not tt.occluded and tt.covered_by == ()
     assert tb.visible_fraction == pytest.approx(0.5, abs=0.02)
     assert tt.visible_fraction == pytest.approx(1.0)
+    assert r.truth("Qh") is tt and r.truth("Ks") is tb
+    with pytest.raises(SceneError, match="not in this frame"):
+        r.truth("2c")
     # the pixel inside the overlap shows the top card: Qh's red index sits over the Ks face there
     moved = scene.moved("Ks", (0.0, 0.0), 0.0)
     assert moved.codes == ("Qh", "Ks")

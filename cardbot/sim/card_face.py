@@ -76,21 +76,32 @@ def _cap_height(style: str) -> int:
     return glyph("rank", style, "K").shape[0]
 
 
-def _stamp(face: np.ndarray, mask: np.ndarray, centre: tuple[float, float], size: tuple[float, float],
-           colour: tuple[int, int, int], flip: bool = False) -> None:
-    """Blend a mask resized to size (w, h px) centred at centre (px) into face (in place)."""
-    w, h = max(1, int(round(size[0]))), max(1, int(round(size[1])))
+@lru_cache(maxsize=512)
+def _sized_glyph(kind: str, style: str, key: str, w: int, h: int, flip: bool) -> np.ndarray:
+    """A glyph resized to (w, h) px (turned by 180 deg if flip); cached, as pips repeat."""
+    mask = glyph(kind, style, key)
     m = cv2.resize(mask, (w, h), interpolation=cv2.INTER_AREA if w < mask.shape[1] else cv2.INTER_CUBIC)
-    if flip:
-        m = m[::-1, ::-1]
+    m = np.ascontiguousarray(m[::-1, ::-1]) if flip else m
+    m.setflags(write=False)
+    return m
+
+
+def _stamp(face: np.ndarray, which: tuple[str, str, str], centre: tuple[float, float], size: tuple[float, float],
+           colour: tuple[int, int, int], flip: bool = False) -> None:
+    """Blend glyph which = (kind, style, key), resized to size (w, h px) and centred at centre (px),
+    into the BGR face in colour (in place)."""
+    w, h = max(1, int(round(size[0]))), max(1, int(round(size[1])))
+    m = _sized_glyph(*which, w, h, flip)
     x0, y0 = int(round(centre[0] - w / 2)), int(round(centre[1] - h / 2))
     fx0, fy0 = max(0, x0), max(0, y0)
     fx1, fy1 = min(face.shape[1], x0 + w), min(face.shape[0], y0 + h)
     if fx1 <= fx0 or fy1 <= fy0:
         return
-    a = m[fy0 - y0 : fy1 - y0, fx0 - x0 : fx1 - x0].astype(np.float32)[..., None] / 255.0  # (h, w, 1)
-    roi = face[fy0:fy1, fx0:fx1, :3].astype(np.float32)
-    face[fy0:fy1, fx0:fx1, :3] = (roi * (1 - a) + np.array(colour, np.float32) * a + 0.5).astype(np.uint8)
+    a = m[fy0 - y0 : fy1 - y0, fx0 - x0 : fx1 - x0].astype(np.float32) * (1.0 / 255.0)  # (h, w)
+    roi = face[fy0:fy1, fx0:fx1]
+    ink = np.empty_like(roi)
+    ink[:] = colour
+    roi[:] = cv2.blendLinear(ink, roi, a, 1.0 - a)
 
 
 def _suit_mask_size(style: str, suit: str, height_px: float) -> tuple[float, float]:
@@ -115,6 +126,7 @@ PIP_LAYOUTS: dict[str, tuple[tuple[float, float], ...]] = {
 def _draw_index(face: np.ndarray, rank: str, suit: str, style: FaceStyle, colour, s: float) -> None:
     h_px, w_px = face.shape[:2]
     rank_mask = glyph("rank", style.rank_font, rank)
+    rank_key, suit_key = ("rank", style.rank_font, rank), ("suit", style.suit_font, suit)
     scale = style.index_height_mm * s / _cap_height(style.rank_font)
     rw, rh = rank_mask.shape[1] * scale, rank_mask.shape[0] * scale
     max_w = 2 * (style.index_inset_mm[0] - 1.3) * s  # keep "10" off the card's edge
@@ -123,7 +135,6 @@ def _draw_index(face: np.ndarray, rank: str, suit: str, style: FaceStyle, colour
     cx, top = style.index_inset_mm[0] * s, style.index_inset_mm[1] * s
     suit_h = style.index_height_mm * 0.66 * s
     sw, sh = _suit_mask_size(style.suit_font, suit, suit_h)
-    suit_mask = glyph("suit", style.suit_font, suit)
     corners = [(False, False), (True, True)] + ([(True, False), (False, True)] if style.four_index else [])
     for mirror_x, mirror_y in corners:
         # A corner index is the top-left one rotated by 180 deg (bottom-right) or mirrored into place.
@@ -133,13 +144,13 @@ def _draw_index(face: np.ndarray, rank: str, suit: str, style: FaceStyle, colour
         flip = mirror_y
         if mirror_y:
             ry, sy = h_px - ry, h_px - sy
-        _stamp(face, rank_mask, (x, ry), (rw, rh), colour, flip)
-        _stamp(face, suit_mask, (x, sy), (sw, sh), colour, flip)
+        _stamp(face, rank_key, (x, ry), (rw, rh), colour, flip)
+        _stamp(face, suit_key, (x, sy), (sw, sh), colour, flip)
 
 
 def _draw_pips(face: np.ndarray, rank: str, suit: str, style: FaceStyle, colour, s: float, size_mm) -> None:
     w_mm, h_mm = size_mm
-    mask = glyph("suit", style.suit_font, suit)
+    mask = ("suit", style.suit_font, suit)
     if rank == "A":
         big = 0.42 * w_mm * style.pip_scale * (1.3 if suit == "s" else 1.0)
         pw, ph = _suit_mask_size(style.suit_font, suit, big * s)
@@ -161,9 +172,16 @@ _SKIN = (170, 205, 240)
 
 def _pattern_fill(half: np.ndarray, poly: np.ndarray, base, ink, kind: int, s: float) -> None:
     """Fill a polygon with a base colour and a printed pattern (stripes, dots, zigzag, chevrons)."""
-    h, w = half.shape[:2]
+    bx, by, bw, bh = cv2.boundingRect(poly)
+    bx, by = max(bx - 1, 0), max(by - 1, 0)
+    bw, bh = min(bw + 2, half.shape[1] - bx), min(bh + 2, half.shape[0] - by)
+    if bw <= 0 or bh <= 0:
+        return
+    sub = half[by : by + bh, bx : bx + bw]  # work in the polygon's box only
+    poly = poly - np.array([bx, by], np.int32)
+    h, w = sub.shape[:2]
     aa = cv2.LINE_AA
-    layer = half.copy()
+    layer = sub.copy()
     cv2.fillPoly(layer, [poly], base, aa)
     step = max(3, int(1.6 * s))
     lw = max(1, int(0.45 * s))
@@ -184,8 +202,8 @@ def _pattern_fill(half: np.ndarray, poly: np.ndarray, base, ink, kind: int, s: f
                 cv2.ellipse(layer, (x + (step if (y // step) % 2 else 0), y), (step, step // 2 + 1), 0, 0, 180, ink, lw, aa)
     mask = np.zeros((h, w), np.uint8)
     cv2.fillPoly(mask, [poly], 255, aa)
-    a = mask.astype(np.float32)[..., None] / 255.0
-    half[:] = (half * (1 - a) + layer * a + 0.5).astype(np.uint8)
+    a = mask.astype(np.float32) * (1.0 / 255.0)
+    sub[:] = cv2.blendLinear(layer, sub, a, 1.0 - a)
 
 
 def _draw_court_half(half: np.ndarray, rank: str, suit: str, style: FaceStyle, colour, s: float, rng) -> None:
@@ -265,12 +283,9 @@ def _draw_court_half(half: np.ndarray, rank: str, suit: str, style: FaceStyle, c
     cv2.circle(half, (sx, int(h * 0.12)), int(s * 1.6), _COURT_YELLOW, -1, aa)
     cv2.circle(half, (sx, int(h * 0.12)), int(s * 1.6), ol, olw, aa)
     # the suit sign beside the head
-    mask = glyph("suit", style.suit_font, suit)
     pw, ph = _suit_mask_size(style.suit_font, suit, 0.16 * h)
     px = int(w * 0.8) if hx < w * 0.5 else int(w * 0.2)
-    face4 = np.dstack([half, np.full(half.shape[:2], 255, np.uint8)])
-    _stamp(face4, mask, (px, int(h * 0.17)), (pw, ph), colour)
-    half[:] = face4[..., :3]
+    _stamp(half, ("suit", style.suit_font, suit), (px, int(h * 0.17)), (pw, ph), colour)
 
 
 def _draw_court(face: np.ndarray, rank: str, suit: str, style: FaceStyle, colour, s: float, size_mm, seed: int) -> None:
@@ -280,13 +295,13 @@ def _draw_court(face: np.ndarray, rank: str, suit: str, style: FaceStyle, colour
     h2 = (y1 - y0) // 2
     y1 = y0 + 2 * h2
     rng = np.random.default_rng(seed)
-    half = np.full((h2, x1 - x0, 3), style.paper_bgr, np.uint8)
+    half = cv2.merge([np.full((h2, x1 - x0), c, np.uint8) for c in style.paper_bgr])
     _draw_court_half(half, rank, suit, style, colour, s, rng)
     pic = np.vstack([half, half[::-1, ::-1]])  # double-headed: the lower half is the upper one turned
-    face[y0:y1, x0:x1, :3] = pic
+    face[y0:y1, x0:x1] = pic
     frame = (150, 70, 30) if rng.random() < 0.6 else colour
-    cv2.rectangle(face, (x0, y0), (x1 - 1, y1 - 1), (*frame, 255), max(1, int(s * 0.4)), cv2.LINE_AA)
-    cv2.line(face, (x0, y0 + h2), (x1 - 1, y0 + h2), (*frame, 255), max(1, int(s * 0.25)), cv2.LINE_AA)
+    cv2.rectangle(face, (x0, y0), (x1 - 1, y1 - 1), frame, max(1, int(s * 0.4)), cv2.LINE_AA)
+    cv2.line(face, (x0, y0 + h2), (x1 - 1, y0 + h2), frame, max(1, int(s * 0.25)), cv2.LINE_AA)
 
 
 def _rounded_alpha(w_px: int, h_px: int, radius_px: float) -> np.ndarray:
@@ -311,12 +326,17 @@ def draw_face(code: str, style: FaceStyle = FaceStyle(), size_mm: tuple[float, f
               px_per_mm: float = FACE_PX_PER_MM) -> np.ndarray:
     """The card's face, upright, as BGRA uint8 (H, W, 4); alpha (straight, not premultiplied)
     carries the rounded corners; the colour is paper right up to the edge."""
+    bgr = _draw_face_bgr(code, style, size_mm, px_per_mm)
+    alpha = _rounded_alpha(bgr.shape[1], bgr.shape[0], style.corner_radius_mm * px_per_mm)
+    return cv2.merge([*cv2.split(bgr), alpha])
+
+
+def _draw_face_bgr(code: str, style: FaceStyle, size_mm: tuple[float, float], px_per_mm: float) -> np.ndarray:
+    """The face's colours, (H, W, 3) uint8, paper up to the edge (no alpha)."""
     card = parse_code(code)
     s = px_per_mm
     w_px, h_px = int(round(size_mm[0] * s)), int(round(size_mm[1] * s))
-    face = np.empty((h_px, w_px, 4), np.uint8)
-    face[..., :3] = style.paper_bgr
-    face[..., 3] = _rounded_alpha(w_px, h_px, style.corner_radius_mm * s)
+    face = cv2.merge([np.full((h_px, w_px), c, np.uint8) for c in style.paper_bgr])  # (memsets: fast)
     colour = style.red_bgr if card.suit in RED_SUITS else style.black_bgr
     if card.rank in ("J", "Q", "K"):
         # not hash(): str hashes are salted per process, and faces must not change between runs
@@ -362,11 +382,11 @@ def _outline_sdf(w_px: int, h_px: int, size_mm, radius_mm: float, pad: int) -> n
     return (outside + inside - radius_mm) * (0.5 * (sx + sy))  # (H + 2P, W + 2P)
 
 
-@lru_cache(maxsize=160)
+@lru_cache(maxsize=128)  # ~1.1 MB each: a closed loop's cards stay cached, a benchmark's decks pass through
 def face_pyramid(code: str, style: FaceStyle, size_mm: tuple[float, float]) -> tuple[FaceLevel, ...]:
     """The face at the base resolution and halved repeatedly (INTER_AREA), finest first, each with
     an analytic distance field of its outline so the renderer can anti-alias the edge exactly."""
-    bgr = [draw_face(code, style, size_mm)[..., :3]]
+    bgr = [_draw_face_bgr(code, style, size_mm, FACE_PX_PER_MM)]
     while bgr[-1].shape[1] >= 48:
         f = bgr[-1]
         bgr.append(cv2.resize(f, (f.shape[1] // 2, f.shape[0] // 2), interpolation=cv2.INTER_AREA))

@@ -20,7 +20,7 @@ from cardbot.cards import ALL_CODES
 from cardbot.sim.camera_model import CameraModel
 from cardbot.sim.card_face import SDF_PAD_PX, SDF_PER_PX, FaceLevel, face_pyramid
 from cardbot.sim.distractors import draw_distractor, poly_mask
-from cardbot.sim.scene import CardPlacement, Scene, card_corners_mm, rotation
+from cardbot.sim.scene import CardPlacement, Scene, SceneError, card_corners_mm, rotation
 from cardbot.sim.sensor import NOISE_PAD, apply_sensor, grain_bank
 from cardbot.sim.textures import GRAIN, TableStyle, table_texture, texture_bounds, texture_to_table
 from cardbot.sim.truth import CardTruth, compute_truth
@@ -33,10 +33,11 @@ class Rendering:
     camera: CameraModel
 
     def truth(self, code: str) -> CardTruth:
+        """The top-most card with this code (SceneError if there is none)."""
         for t in reversed(self.cards):
             if t.code == code:
                 return t
-        raise KeyError(code)
+        raise SceneError(f"card {code} is not in this frame (cards: {', '.join(t.code for t in self.cards) or 'none'})")
 
 
 # --- camera-dependent caches ------------------------------------------------------------
@@ -87,18 +88,22 @@ def _roi(poly_px: np.ndarray, pad: float, size: tuple[int, int]) -> tuple[int, i
     return None if x1 <= x0 or y1 <= y0 else (int(x0), int(y0), int(x1), int(y1))
 
 
-def _shadow(shade: np.ndarray, poly_px: np.ndarray, offset_px: np.ndarray, blur_px: float, strength: float) -> None:
-    """Darken the shade map (float gain) under the polygon shifted by offset_px, softly (in place)."""
+def _shadow(canvas: np.ndarray, poly_px: np.ndarray, offset_px: np.ndarray, blur_px: float, strength: float) -> None:
+    """Darken what is drawn so far under the polygon shifted by offset_px, softly (in place).
+
+    Drawn when its card is, before the card itself: it falls on the table and the cards below,
+    and cards drawn later (above) cover it, so the z-order of shadows comes for free."""
     if strength <= 0:
         return
     poly = poly_px + offset_px
-    box = _roi(poly, 3 * blur_px + 2, (shade.shape[1], shade.shape[0]))
+    box = _roi(poly, 3 * blur_px + 2, (canvas.shape[1], canvas.shape[0]))
     if box is None:
         return
     x0, y0, x1, y1 = box
-    mask = poly_mask(poly - (x0, y0), (y1 - y0, x1 - x0), strength)
-    mask = soft(mask, blur_px)
-    shade[y0:y1, x0:x1] *= 1.0 - mask
+    keep = soft(poly_mask(poly - (x0, y0), (y1 - y0, x1 - x0), strength), blur_px)  # (h, w) darkening
+    keep8 = cv2.convertScaleAbs(keep, alpha=-255.0, beta=255.0)  # 255 (1 - darkening), uint8
+    roi = canvas[y0:y1, x0:x1]
+    roi[:] = cv2.multiply(roi, cv2.merge([keep8, keep8, keep8]), scale=1.0 / 255.0)
 
 
 def soft(mask: np.ndarray, sigma_px: float) -> np.ndarray:
@@ -123,11 +128,9 @@ def _face_to_table(card: CardPlacement, size_mm, level: FaceLevel) -> np.ndarray
     return rot @ local
 
 
-def _draw_card(canvas, shade_map, gloss, card: CardPlacement, scene: Scene, cv: _Canvas, scale_px_mm: float) -> None:
-    """Composite one card (its shadow into shade_map, its face into canvas, its finish into shade_map).
-
-    Gains are kept apart from colours until the end: a card resets the shade under itself to its
-    own finish, so shadows of cards below never darken it, and shadows of cards above still do."""
+def _draw_card(canvas, gloss, card: CardPlacement, scene: Scene, cv: _Canvas, scale_px_mm: float) -> None:
+    """Composite one card: its shadow onto what lies below, then its face (finish baked in);
+    gloss (None when the scene has no glare) records where glossy card surface lies."""
     size = scene.card_size_mm
     corners = _apply_h(cv.to_canvas, card_corners_mm(card, size))  # (4, 2) canvas px
     sh = scene.shadow
@@ -135,7 +138,7 @@ def _draw_card(canvas, shade_map, gloss, card: CardPlacement, scene: Scene, cv: 
         a = math.radians(sh.direction_deg)
         off_mm = np.array([math.cos(a), math.sin(a)]) * sh.length_per_mm * scene.card_lift_mm
         off_px = _apply_h(cv.to_canvas, np.array([card.center_mm, np.add(card.center_mm, off_mm)]))
-        _shadow(shade_map, corners, off_px[1] - off_px[0], sh.softness_mm * scale_px_mm, sh.strength)
+        _shadow(canvas, corners, off_px[1] - off_px[0], sh.softness_mm * scale_px_mm, sh.strength)
     box = _roi(corners, 2, cv.size)
     if box is None:
         return
@@ -155,13 +158,10 @@ def _draw_card(canvas, shade_map, gloss, card: CardPlacement, scene: Scene, cv: 
     # coverage from the warped distance field: a one-pixel ramp centred exactly on the outline
     k_px = (scale_px_mm / level.px_per_mm) / SDF_PER_PX  # canvas px per distance code
     alpha = np.clip(warped[..., 3].astype(np.float32) * np.float32(-k_px) + np.float32(0.5 + 128.0 * k_px), 0.0, 1.0)
-    beta = 1.0 - alpha
     roi = canvas[y0:y1, x0:x1]
-    roi[:] = cv2.blendLinear(warped[..., :3], roi, alpha, beta)
-    sroi = shade_map[y0:y1, x0:x1]  # the card lies above every shadow drawn so far: reset its shade
-    cv2.multiply(sroi, beta, dst=sroi)
-    cv2.add(sroi, alpha, dst=sroi)
-    np.maximum(gloss[y0:y1, x0:x1], alpha, out=gloss[y0:y1, x0:x1])
+    roi[:] = cv2.blendLinear(warped[..., :3], roi, alpha, 1.0 - alpha)
+    if gloss is not None:
+        np.maximum(gloss[y0:y1, x0:x1], alpha, out=gloss[y0:y1, x0:x1])
 
 
 def _finish_of(card: CardPlacement, scene: Scene) -> tuple[float, float, float, float]:
@@ -178,7 +178,7 @@ def _finish_of(card: CardPlacement, scene: Scene) -> tuple[float, float, float, 
 EDGE_LINE_MM = 0.35  # width of the grey cut edge of the card stock
 
 
-@lru_cache(maxsize=256)
+@lru_cache(maxsize=128)  # at most ~100 MB of close-up faces
 def _finished(code: str, style, size_mm, level_index: int, finish) -> np.ndarray:
     """A face level with its finish (light slope across the card, grey cut edge) baked into the
     colour; the distance channel is kept. Cached: a scene's cards keep their finish."""
@@ -204,10 +204,9 @@ def _finished(code: str, style, size_mm, level_index: int, finish) -> np.ndarray
 TABLE_GLOSS = {"plain": 0.45, "wood": 0.4, "cloth": 0.12, "felt": 0.08, "pattern": 0.15}
 
 
-def _lighting(canvas: np.ndarray, shade_map: np.ndarray, gloss: np.ndarray, scene: Scene, cv: _Canvas,
-              scale_px_mm: float) -> np.ndarray:
-    """Glare (added, mostly on the glossy cards), then shadows and card finish (shade_map),
-    exposure, gradient, vignette and tint in one multiplication."""
+def _lighting(canvas: np.ndarray, gloss: np.ndarray | None, scene: Scene, cv: _Canvas, scale_px_mm: float) -> np.ndarray:
+    """Glare (added, mostly on the glossy cards), then exposure, gradient, vignette, a large soft
+    shadow and white balance in one multiplication."""
     li = scene.lighting
     for glare in scene.glare:
         c = _apply_h(cv.to_canvas, np.array([glare.center_mm]))[0]
@@ -232,9 +231,8 @@ def _lighting(canvas: np.ndarray, shade_map: np.ndarray, gloss: np.ndarray, scen
         a = math.radians(direction)
         t = np.clip(((g[..., 0] * math.cos(a) + g[..., 1] * math.sin(a)) - offset) / max(softness, 1.0) + 0.5, 0.0, 1.0)
         gain = gain * (1.0 - strength * t * t * (3.0 - 2.0 * t))
-    g1 = cv2.resize(np.clip(gain, 0.05, 4.0).astype(np.float32), cv.size, interpolation=cv2.INTER_LINEAR)
-    cv2.multiply(g1, shade_map, dst=g1)  # (h, w)
-    gain3 = cv2.multiply(cv2.merge([g1, g1, g1]), tuple(float(t) for t in li.tint_bgr) + (0.0,))  # per-channel tint
+    gain3 = np.clip(gain, 0.05, 4.0)[..., None] * np.array(li.tint_bgr)  # (gh, gw, 3), tint per channel
+    gain3 = cv2.resize(gain3.astype(np.float32), cv.size, interpolation=cv2.INTER_LINEAR)
     return cv2.multiply(canvas, gain3, dtype=cv2.CV_8U)
 
 
@@ -281,21 +279,21 @@ def _table_edge(canvas: np.ndarray, table: TableStyle, cv: _Canvas) -> np.ndarra
 
 
 def render(scene: Scene, camera: CameraModel, seed: int = 0) -> Rendering:
-    """The camera's BGR frame of the scene and every card's ground truth; deterministic."""
+    """The camera's BGR frame of the scene and every card's ground truth; deterministic for
+    (scene, camera, seed). The seed only picks the sensor noise: everything else is the scene's."""
     cv = _canvas(camera)
     cw, ch = cv.size
     scale = camera.px_per_mm_at((0.0, 0.0))
     canvas = _table_canvas(scene.table, camera).copy()  # (ch, cw, 3) uint8
-    gloss = np.zeros((ch, cw), np.float32)  # how glossy (card-covered) each pixel is, for glare
-    shade_map = np.ones((ch, cw), np.float32)  # shadows and card finish, applied with the lighting
+    gloss = np.zeros((ch, cw), np.float32) if scene.glare else None  # card-covered (glossy) share, for glare
     sh = scene.shadow
     a = math.radians(sh.direction_deg)
     for d in scene.distractors:
         off_mm = np.array([math.cos(a), math.sin(a)]) * sh.length_per_mm * d.height_mm
         draw_distractor(canvas, d, lambda p: _apply_h(cv.to_canvas, np.asarray(p, float)), off_mm, sh, scale)
     for card in scene.cards:
-        _draw_card(canvas, shade_map, gloss, card, scene, cv, camera.px_per_mm_at(card.center_mm))
-    frame = _lighting(canvas, shade_map, gloss, scene, cv, scale)
+        _draw_card(canvas, gloss, card, scene, cv, camera.px_per_mm_at(card.center_mm))
+    frame = _lighting(canvas, gloss, scene, cv, scale)
     if cv.map1 is not None:
         frame = cv2.remap(frame, cv.map1, cv.map2, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
     frame = apply_sensor(frame, camera, seed)

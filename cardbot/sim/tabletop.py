@@ -107,3 +107,11 @@ def contact_sheet(path: str | Path, seeds=range(6), layout: str = "random", cols
     out = Path(path)
     cv2.imwrite(str(out), np.vstack(rows))
     return out
+
+
+if __name__ == "__main__":  # python -m cardbot.sim.tabletop [OUT.png [FIRST_SEED]]: a sheet of renders to look at
+    import sys
+
+    out = sys.argv[1] if len(sys.argv) > 1 else "/tmp/tabletop_sheet.png"
+    first = int(sys.argv[2]) if len(sys.argv) > 2 else 0
+    print(contact_sheet(out, seeds=range(first, first + 9), overlay="--truth" in sys.argv))

@@ -228,7 +228,8 @@ def refine_quad(gray: np.ndarray, quad: np.ndarray, search_px: float, outward_px
     quad is clockwise in the image. A side with too few consistent edge points (a white card on a
     white table, a side hidden under another card) keeps its coarse line, pushed outward by
     outward_px (the segmentation region sits that far inside the true edge).
-    Returns (refined (4, 2) corners, fraction of sides that locked onto an edge).
+    Returns (refined (4, 2) corners, fraction of sides that locked onto an edge, the indices of
+    those sides).
     """
     quad = np.asarray(quad, dtype=np.float64)
     p0 = quad  # (4, 2) side i runs from corner i to corner i+1
@@ -244,7 +245,9 @@ def refine_quad(gray: np.ndarray, quad: np.ndarray, search_px: float, outward_px
     flat = grid.reshape(-1, grid.shape[2], 2).astype(np.float32)  # (4m, k, 2)
     prof = cv2.remap(gray, flat[..., 0], flat[..., 1], cv2.INTER_LINEAR,
                      borderMode=cv2.BORDER_REPLICATE).reshape(4, len(t), len(s)).astype(np.float32)  # (4, m, k)
-    grad = np.abs(np.diff(prof, axis=2))  # (4, m, k-1)
+    # signed: brighter going inward (a card is lighter than the table or its own shadow just
+    # outside it), so the outer edge of a shadow or a darker neighbour's edge is not taken
+    grad = np.maximum(np.diff(prof, axis=2), 0.0)  # (4, m, k-1)
     j = np.argmax(grad, axis=2)  # (4, m)
     g1 = np.take_along_axis(grad, j[..., None], 2)[..., 0]
     g0 = np.take_along_axis(grad, np.maximum(j - 1, 0)[..., None], 2)[..., 0]
@@ -273,9 +276,8 @@ def refine_quad(gray: np.ndarray, quad: np.ndarray, search_px: float, outward_px
         corners.append(quad[i] if p is None else p)
     out = np.array(corners)
     if np.max(np.linalg.norm(out - quad, axis=1)) > 3 * search_px + 2:
-        return quad, 0.0
-    refine_quad.last_locked = tuple(sides_locked)  # which sides locked (for the size prior)
-    return out, locked / 4
+        return quad, 0.0, ()
+    return out, locked / 4, tuple(sides_locked)
 
 
 def _robust_line(pts: np.ndarray) -> tuple:
@@ -360,12 +362,22 @@ def find_card_quads(image_bgr: np.ndarray, h_img_to_table: np.ndarray | None = N
         for cnt, hh in zip(contours, hier[0]):
             if hh[3] < 0:
                 coarse.extend(_region_candidates(cnt, ctx))
+    coarse = _dedupe(coarse)
     if h_img_to_table is not None:
-        coarse.extend(_court_candidates(ctx))
+        # hole rectangles are guesses (several per hole): keep all that no clean region
+        # candidate already explains, and let the refinement decide between them
+        clean = [q for q in coarse if q.fill >= GOOD_FILL]
+        coarse.extend(q for q in _court_candidates(ctx) if not any(_same_place(q, c) for c in clean))
     gray = cv2.cvtColor(image_bgr, cv2.COLOR_BGR2GRAY)  # full res, for refinement
-    refined = [_refine(q, gray, ctx) for q in _dedupe(coarse)]
+    refined = [_refine(q, gray, ctx) for q in coarse]
     quads = _dedupe([q for q in refined if q is not None and _angles_ok(q.corners_px)], merge_near=True)
     return quads if h_img_to_table is not None else _similar_sizes(quads)
+
+
+def _same_place(a: CardQuad, b: CardQuad) -> bool:
+    """Whether two outlines have nearly the same centre (for their size)."""
+    ca, cb = a.corners_px.mean(axis=0), b.corners_px.mean(axis=0)
+    return bool(np.linalg.norm(ca - cb) < 0.3 * math.sqrt(min(_poly_area(a.corners_px), _poly_area(b.corners_px))))
 
 
 def _angles_ok(quad: np.ndarray, lo: float = 40.0, hi: float = 140.0) -> bool:
@@ -459,6 +471,10 @@ def _edge_direction_mm(hole: np.ndarray, ctx: _Context, h_inv: np.ndarray) -> fl
     gx = cv2.Sobel(patch, cv2.CV_32F, 1, 0, ksize=3)
     gy = cv2.Sobel(patch, cv2.CV_32F, 0, 1, ksize=3)
     mag = np.hypot(gx, gy)
+    # only the ring around the hole: a court picture's own stripes would swamp the card's edges
+    inside = np.zeros(patch.shape, np.uint8)
+    cv2.drawContours(inside, [hole - [x0, y0]], -1, 255, thickness=cv2.FILLED)
+    mag[cv2.dilate(inside, np.ones((5, 5), np.uint8)) > 0] = 0
     strong = mag > max(20.0, float(np.percentile(mag, 85)))
     if strong.sum() < 20:
         return None
@@ -571,10 +587,12 @@ def _refine(q: CardQuad, gray: np.ndarray, ctx: _Context) -> CardQuad | None:
     skip = tuple(i for i in range(4) if q.cut and _touches_border(
         np.array([quad[i], quad[(i + 1) % 4]]), w, h, 3.0 / scale))
     # the region sits about 2 working px inside the true edge: search past that, then finely
-    refined, _ = refine_quad(gray, quad, 3.0 / scale + 2.0, 2.0 / scale, skip)
-    refined, support = refine_quad(gray, refined, 2.0, 0.0, skip)
+    # a rectangle guessed from a hole sits off by up to its shadow's width: search wider
+    search = (6.0 if q.kind == "hole" else 3.0) / scale + 2.0
+    refined, _, _ = refine_quad(gray, quad, search, 0.0 if q.kind == "hole" else 2.0 / scale, skip)
+    refined, support, locked = refine_quad(gray, refined, 2.0, 0.0, skip)
     if ctx.h_img_to_table is not None and 0.25 < support < 1.0:
-        refined = _complete_by_size(refined, getattr(refine_quad, "last_locked", ()), ctx)
+        refined = _complete_by_size(refined, locked, ctx)
     cut = q.cut or _touches_border(refined, w, h, 1.0)
     out = CardQuad(order_clockwise(refined), q.fill, cut, support, q.kind)
     if ctx.h_img_to_table is not None:
