@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import CardbotError
-from .geometry import Rigid2D, apply_homography, as_points, fit_homography
+from .geometry import DegenerateGeometry, Rigid2D, apply_homography, as_points, fit_homography
 from .intrinsics import INTRINSICS_SUFFIX, Intrinsics
 from .paths import data_dir, shipped_calibration_dir
 
@@ -58,6 +58,9 @@ class Calibration:
     task_area_mm: tuple[tuple[float, float], ...]  # polygon, table frame
     excluded: tuple[int, ...] = ()  # samples left out of the fit as outliers
     intrinsics: Intrinsics | None = None  # lens model; None = pixels are used as they are
+    # when a point was left out: every point whose removal explains the data equally well (a
+    # homography on few points cannot always tell which one is off); redo them all
+    suspects: tuple[int, ...] = ()
     path: Path | None = field(default=None, compare=False)
 
     @property
@@ -95,7 +98,7 @@ class Calibration:
             "table_z_mm": self.table_z_mm, "card_size_mm": list(self.card_size_mm), "card_gap_mm": self.card_gap_mm,
             "residuals_mm": list(self.residuals_mm), "rms_mm": self.rms_mm,
             "task_area_mm": [list(p) for p in self.task_area_mm], "excluded": list(self.excluded),
-            "card_pitch_mm": list(self.pitch_mm),
+            "card_pitch_mm": list(self.pitch_mm), "suspects": list(self.suspects),
             "intrinsics": None if self.intrinsics is None else self.intrinsics.to_json(),
         }
 
@@ -117,13 +120,22 @@ def compute_calibration(samples: list[Sample], *, name: str, camera: str, frame_
         px = intrinsics.undistort_px(px)
     arm = as_points([s.arm_mm[:2] for s in samples])
     keep = np.arange(len(samples))
+    suspects: list[int] = []
     if len(samples) >= 5:
         full_rms = _fit_rms_mm(px, arm)
-        without = [_fit_rms_mm(np.delete(px, i, 0), np.delete(arm, i, 0)) for i in range(len(samples))]
-        best = int(np.argmin(without))
-        # One point is an outlier when the others agree far better without it than all do together.
-        if full_rms > outlier_mm / 3.0 and without[best] < full_rms / 3.0:
-            keep = np.delete(keep, best)
+        if full_rms > outlier_mm / 3.0:
+            # One point is an outlier when the others agree far better without it than all do together.
+            # With 6 points several such candidates can exist (5 points nearly pin an 8-parameter
+            # homography, which can bend to absorb one bad point); the bent fits need a strong
+            # perspective, so the candidate whose fit is the least projective wins (a camera over a
+            # table changes scale only moderately across the image).
+            rest = [np.delete(np.arange(len(samples)), i) for i in range(len(samples))]
+            rest_rms = np.array([_fit_rms_mm(px[r], arm[r]) for r in rest])  # (N,)
+            candidates = [i for i in range(len(samples)) if rest_rms[i] < full_rms / 3.0]
+            if candidates:
+                suspects = candidates
+                best = min(candidates, key=lambda i: _perspective_strength(px[rest[i]], arm[rest[i]]))
+                keep = rest[best]
     h_img_arm = fit_homography(px[keep], arm[keep])  # image px -> arm mm, on the table plane
 
     # The table frame: centred on the sampled area, axes along the image's right and up.
@@ -156,7 +168,7 @@ def compute_calibration(samples: list[Sample], *, name: str, camera: str, frame_
         card_gap_mm=float(card_gap_mm), residuals_mm=tuple(float(r) for r in residuals), rms_mm=rms,
         task_area_mm=tuple((float(x), float(y)) for x, y in area),
         excluded=tuple(int(i) for i in sorted(set(range(len(samples))) - set(keep.tolist()))),
-        intrinsics=intrinsics,
+        intrinsics=intrinsics, suspects=tuple(int(i) for i in suspects),
     )
 
 
@@ -169,6 +181,18 @@ def check_rms(cal: Calibration, max_rms_mm: float = DEFAULT_MAX_RMS_MM) -> Calib
             f"(worst: point {worst + 1}, {cal.residuals_mm[worst]:.1f} mm); redo the points that are off "
             "(card centred under the cup, table clear), or raise --max-rms if you accept it")
     return cal
+
+
+def _perspective_strength(px: np.ndarray, arm: np.ndarray) -> float:
+    """Relative change of scale over 500 px of the image -> arm homography fitted to these points."""
+    try:
+        h = fit_homography(px, arm)
+    except DegenerateGeometry:
+        return float("inf")
+    c = px.mean(axis=0)
+    hc = h @ np.array([[1.0, 0.0, c[0]], [0.0, 1.0, c[1]], [0.0, 0.0, 1.0]])  # about the points' centre
+    hc = hc / hc[2, 2]
+    return float(np.hypot(hc[2, 0], hc[2, 1]) * 500.0)
 
 
 def _fit_rms_mm(px: np.ndarray, arm: np.ndarray) -> float:
@@ -214,7 +238,8 @@ def load_calibration(path: Path) -> Calibration:
             card_size_mm=(float(d["card_size_mm"][0]), float(d["card_size_mm"][1])),
             card_gap_mm=float(d["card_gap_mm"]), residuals_mm=tuple(float(r) for r in d["residuals_mm"]),
             rms_mm=float(d["rms_mm"]), task_area_mm=tuple((float(x), float(y)) for x, y in d["task_area_mm"]),
-            excluded=tuple(int(i) for i in d.get("excluded", [])), intrinsics=intr, path=path,
+            excluded=tuple(int(i) for i in d.get("excluded", [])), intrinsics=intr,
+            suspects=tuple(int(i) for i in d.get("suspects", [])), path=path,
         )
     except (ValueError, KeyError, TypeError, IndexError, UnicodeDecodeError) as e:
         what = e.args[0] if isinstance(e, KeyError) else e

@@ -305,7 +305,7 @@ class Walkthrough:
         records: list[PointRecord] = []
         for i, target in enumerate(targets):
             try:
-                records.append(self.measure_point(f"point {len(records) + 1}/{len(targets)}", target))
+                records.append(self.measure_point(f"point {i + 1}/{len(targets)}", target))
             except Skip:
                 self.ui.say(f"point {i + 1} skipped")
         if len(records) < MIN_POINTS:
@@ -324,15 +324,25 @@ class Walkthrough:
             if not bad:
                 break
             worst = max(bad, key=lambda i: cal.residuals_mm[i])
-            default = "r" if worst not in redone else ("d" if len(records) > MIN_POINTS else "k")
-            answer = self.ui.ask(f"point {worst + 1} is {cal.residuals_mm[worst]:.1f} mm off the others' fit: "
-                                 "[r]edo it, [d]rop it, or [k]eep the result as it is?", default).strip().lower()
+            group = sorted(set(cal.suspects) | {worst}) if worst in cal.excluded else [worst]
+            names = ", ".join(str(i + 1) for i in group)
+            again = any(i in redone for i in group)
+            default = "r" if not again else ("d" if len(records) > MIN_POINTS else "k")
+            if len(group) > 1:
+                question = (f"one of points {names} is about {cal.residuals_mm[worst]:.1f} mm off (the fit cannot tell "
+                            f"which; point {worst + 1} is the likeliest): [r]edo them, [d]rop point {worst + 1}, "
+                            "or [k]eep the result as it is?")
+            else:
+                question = (f"point {worst + 1} is {cal.residuals_mm[worst]:.1f} mm off the others' fit: "
+                            "[r]edo it, [d]rop it, or [k]eep the result as it is?")
+            answer = self.ui.ask(question, default).strip().lower()
             if answer.startswith("r"):
-                redone.append(worst)
-                try:
-                    records[worst] = self.measure_point(f"point {worst + 1} (redo)", records[worst].target_arm_mm)
-                except Skip:
-                    self.ui.say(f"point {worst + 1}: redo skipped; keeping the first measurement")
+                for i in group:
+                    redone.append(i)
+                    try:
+                        records[i] = self.measure_point(f"point {i + 1} (redo)", records[i].target_arm_mm)
+                    except Skip:
+                        self.ui.say(f"point {i + 1}: redo skipped; keeping the first measurement")
             elif answer.startswith("d") and len(records) > MIN_POINTS:
                 records.pop(worst)
             else:

@@ -219,3 +219,22 @@ def test_resolve_calibration_order(tmp_path, isolated_home):
     if virtual_tabletop_calibration_path().is_file():
         cal, note = resolve_calibration(Settings(), "sim:4")
         assert cal.name == "virtual-tabletop" and "virtual tabletop" in note
+
+
+@pytest.mark.parametrize("seed", range(4))
+@pytest.mark.parametrize("bad_index", range(6))
+def test_the_bad_point_is_the_one_left_out(seed, bad_index):
+    """A cup 12 mm off its card anywhere in the grid: a homography on 6 points can bend to absorb
+    it with another point left out, so every such point is a suspect, the bad one among them."""
+    h, w2a = _world(seed)
+    samples = _samples(h, w2a, GRID, noise_px=0.2, rng=np.random.default_rng(seed))
+    s = samples[bad_index]
+    samples[bad_index] = Sample(s.center_px, (s.arm_mm[0], s.arm_mm[1] + 12.0, s.arm_mm[2]))
+    cal = compute_calibration(samples, name="t", camera="sim", frame_size_px=(1280, 720), table_z_mm=-60.0)
+    assert len(cal.excluded) == 1 and bad_index in cal.suspects and cal.excluded[0] in cal.suspects
+    assert max(cal.residuals_mm) > 8 and cal.rms_mm < 1.0
+    # measured again correctly, the suspects give a clean fit
+    good = _samples(h, w2a, GRID, noise_px=0.2, rng=np.random.default_rng(seed + 10))
+    redone = [good[i] if i in cal.suspects else samples[i] for i in range(len(samples))]
+    again = compute_calibration(redone, name="t", camera="sim", frame_size_px=(1280, 720), table_z_mm=-60.0)
+    assert again.excluded == () and again.rms_mm < 0.5

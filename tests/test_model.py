@@ -62,7 +62,8 @@ def _inputs(c, b=3, t=7):
 
 
 @pytest.mark.parametrize("flags", [dict(), dict(offset_channels=False, refine="none", full_res_head=False),
-                                   dict(refine="learned"), dict(grid_width=25, grid_height=25, grid_cell=1 / 12)])
+                                   dict(refine="learned"), dict(grid_width=25, grid_height=25, grid_cell=1 / 12),
+                                   dict(gated_anchor=4, relation_source="lstm"), dict(tta_mirror=True)])
 def test_shapes(flags):
     c = LangUNetConfig(vocab_size=50, channels=8, embed_dim=8, lstm_hidden=8, **flags)
     out = LangUNet(c).eval()(*_inputs(c))
@@ -157,3 +158,29 @@ def test_mirror_averaging_is_mirror_equivariant():
     flip = torch.tensor([-1.0, 1.0])
     assert torch.allclose(mirrored.start, out.start * flip, atol=1e-4)
     assert torch.allclose(mirrored.end, out.end * flip, atol=1e-4)
+
+
+def test_ensemble_checkpoint_round_trip_and_mean(tmp_path):
+    from cardbot.model.checkpoint import ensemble_checkpoint
+    from cardbot.model.lang_unet import LangUNetEnsemble
+
+    c = LangUNetConfig(vocab_size=5, channels=8, embed_dim=8, lstm_hidden=8, decode="softargmax")
+    vocab = Vocabulary(("<pad>", "<unk>", "move", "block", "6"))
+    paths = []
+    for seed in (0, 1):
+        torch.manual_seed(seed)
+        paths.append(tmp_path / f"m{seed}.pt")
+        save_checkpoint(make_checkpoint(LangUNet(c).eval(), vocab), paths[-1])
+    save_checkpoint(ensemble_checkpoint(paths, decode="argmax"), tmp_path / "e.pt")
+    loaded = load_model(tmp_path / "e.pt")
+    assert isinstance(loaded.model, LangUNetEnsemble) and loaded.model.config.decode == "argmax"
+    inputs = _inputs(c, t=4)
+    inputs = (inputs[0] % 5,) + inputs[1:]
+    out = loaded.model(*inputs)
+    singles = [load_model(p).model(*inputs) for p in paths]
+    mean = sum(torch.log_softmax(o.logits.flatten(2), -1) for o in singles) / 2  # (B, 2, HW)
+    assert torch.allclose(out.heat_end.flatten(1), torch.softmax(mean[:, 1], -1), atol=1e-5)
+    other = LangUNetConfig(vocab_size=5, channels=16, embed_dim=8, lstm_hidden=8)
+    save_checkpoint(make_checkpoint(LangUNet(other), vocab), tmp_path / "o.pt")
+    with pytest.raises(WeightsError, match="another architecture"):
+        ensemble_checkpoint([paths[0], tmp_path / "o.pt"])

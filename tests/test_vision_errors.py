@@ -76,8 +76,12 @@ def _card_image(angle_deg: float = 20.0):
     corners = local @ rot.T + [320.3, 240.6]
     import cv2
 
-    cv2.fillPoly(img, [np.round(corners * 16).astype(np.int32)], (235, 238, 240), cv2.LINE_AA, shift=4)
-    return img, corners
+    # area-exact rendering: draw 8x finer, then average (pixel centres at integer coordinates)
+    k = 8
+    big = cv2.resize(img, None, fx=k, fy=k, interpolation=cv2.INTER_NEAREST)
+    fine = (corners + 0.5) * k - 0.5
+    cv2.fillPoly(big, [np.round(fine * 16).astype(np.int32)], (235, 238, 240), cv2.LINE_8, shift=4)
+    return cv2.resize(big, (img.shape[1], img.shape[0]), interpolation=cv2.INTER_AREA), corners
 
 
 def test_localiser_finds_a_plain_card_to_sub_pixel():
@@ -102,7 +106,7 @@ def test_refine_moves_a_shifted_quad_back_onto_the_edges():
 
 def test_card_at_the_image_edge_is_cut(tiny_weights):
     img, corners = _card_image(0.0)
-    shifted = img[:, 200:].copy()  # the card's left part leaves the frame
+    shifted = img[:, 300:].copy()  # the card's left part leaves the frame
     dets = detect(shifted, identifier=tiny_weights)
     assert len(dets) == 1 and "cut" in dets[0].flags
 
@@ -145,6 +149,11 @@ def test_train_identifier_command_writes_usable_weights(tmp_path):
     from cardbot.cli.train_identifier_cmd import add_to
 
     train_app = new_app("train")
+
+    @train_app.callback()
+    def _group() -> None:  # a group, as `cardbot train` is once other commands join it
+        pass
+
     add_to(train_app)
     out = tmp_path / "w.pt"
     runner = CliRunner()

@@ -59,6 +59,8 @@ train_cmd.register(app)
 eval_cmd.register(app)
 data_cards_cmd.add_to(data_cmd.data_app)
 data_cmd.register(app)
+from . import say_cmd  # noqa: E402
+say_cmd.register(app)
 
 def main() -> None:
     app()

@@ -78,5 +78,35 @@ def blocks(
                   f"end TA {best['dev']['end']['ta']:.2%}; {result['train_seconds']:.0f} s training; {target}")
 
 
+@train_app.command("ensemble")
+def ensemble(
+    checkpoints: Annotated[list[Path], typer.Argument(help="Two or more trained checkpoints of one architecture.")],
+    out_path: Annotated[Path, typer.Option("--out", help="Where to write the ensemble checkpoint.")],
+    data: Annotated[Optional[Path], typer.Option("--data", help="Dev data folder: score the ensemble on devset.json.gz.",
+                                                 envvar="CARDBOT_BLOCKS_DIR", show_envvar=True)] = None,
+    tta_mirror: Annotated[Optional[bool], typer.Option("--tta-mirror/--no-tta-mirror",
+                                                       help="Average over mirrored scenes at inference.")] = None,
+) -> None:
+    """Average several trained Lang-UNets into one checkpoint (mean of their log heat maps)."""
+    import torch
+
+    from ..model.checkpoint import ensemble_checkpoint, load_model, save_checkpoint
+
+    torch.set_num_threads(1)
+    overrides = {} if tta_mirror is None else {"tta_mirror": tta_mirror}
+    ckpt = ensemble_checkpoint(list(checkpoints), **overrides)
+    if data is not None:
+        from ..data.blocks import load_blocks, split_path
+        from ..evaluate import evaluate_examples
+
+        save_checkpoint(ckpt, out_path)
+        loaded = load_model(out_path)
+        ckpt["dev_metrics"], _ = evaluate_examples(loaded.model, loaded.vocab, load_blocks(split_path(data, "dev")))
+        d = ckpt["dev_metrics"]
+        out.print(f"ensemble dev: start TA {d['start']['ta']:.2%}, end TA {d['end']['ta']:.2%}")
+    save_checkpoint(ckpt, out_path)
+    out.print(f"wrote {out_path} ({len(checkpoints)} members)")
+
+
 def register(app: typer.Typer) -> None:
     app.add_typer(train_app, name="train")

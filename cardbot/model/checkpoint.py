@@ -18,7 +18,7 @@ import torch
 from ..errors import CardbotError
 from ..language import Vocabulary
 from ..paths import PROJECT_ROOT
-from .lang_unet import LangUNet, LangUNetConfig
+from .lang_unet import LangUNet, LangUNetConfig, LangUNetEnsemble
 
 FORMAT = "cardbot-lang-unet"
 VERSION = 1
@@ -33,7 +33,7 @@ class WeightsError(CardbotError):
 
 @dataclass(frozen=True)
 class LoadedModel:
-    model: LangUNet  # in eval mode
+    model: LangUNet | LangUNetEnsemble  # in eval mode; both take and return the same tensors
     vocab: Vocabulary
     meta: dict  # everything in the file except the tensors
 
@@ -48,9 +48,10 @@ def git_commit() -> str:
     return r.stdout.strip() if r.returncode == 0 and r.stdout.strip() else "unknown"
 
 
-def make_checkpoint(model: LangUNet, vocab: Vocabulary, **meta) -> dict:
+def make_checkpoint(model: LangUNet | LangUNetEnsemble, vocab: Vocabulary, **meta) -> dict:
     c = model.config
-    return {"format": FORMAT, "version": VERSION, "model_config": c.to_dict(),
+    members = len(model.members) if isinstance(model, LangUNetEnsemble) else 1
+    return {"format": FORMAT, "version": VERSION, "model_config": c.to_dict(), "members": members,
             "vocabulary": list(vocab.words), "grid": c.grid().to_dict(), "frame": FRAME,
             "state_dict": {k: v.detach().cpu().clone() for k, v in model.state_dict().items()}, **meta}
 
@@ -85,7 +86,8 @@ def load_model(path: Path) -> LoadedModel:
     try:
         config = LangUNetConfig.from_dict(ckpt["model_config"])
         vocab = Vocabulary(tuple(ckpt["vocabulary"]))
-        model = LangUNet(config)
+        members = int(ckpt.get("members", 1))
+        model = LangUNetEnsemble(config, members) if members > 1 else LangUNet(config)
         result = model.load_state_dict(ckpt["state_dict"], strict=False)
         if result.missing_keys or result.unexpected_keys:
             raise ValueError(f"missing {result.missing_keys[:3]}, unexpected {result.unexpected_keys[:3]}")
@@ -95,3 +97,36 @@ def load_model(path: Path) -> LoadedModel:
     model.eval()
     meta = {k: v for k, v in ckpt.items() if k not in ("state_dict", "optimizer", "rng")}
     return LoadedModel(model, vocab, meta)
+
+
+# inference-only fields that may differ between the members of an ensemble (they are unified)
+_INFERENCE_FIELDS = {"decode", "tta_mirror"}
+
+
+def ensemble_checkpoint(paths: list[Path], **overrides) -> dict:
+    """One checkpoint averaging several trained ones (same architecture and vocabulary).
+    `overrides` set inference-only config fields (decode, tta_mirror) for the whole ensemble."""
+    if len(paths) < 2:
+        raise WeightsError("an ensemble needs at least two checkpoints")
+    bad = set(overrides) - _INFERENCE_FIELDS
+    if bad:
+        raise WeightsError(f"only {', '.join(sorted(_INFERENCE_FIELDS))} can be set on an ensemble, not {', '.join(sorted(bad))}")
+    ckpts = [read_checkpoint(p) for p in paths]
+    for p, ck in zip(paths[1:], ckpts[1:]):
+        if int(ck.get("members", 1)) != 1:
+            raise WeightsError(f"{p} is already an ensemble; combine single models")
+        a = {k: v for k, v in ckpts[0]["model_config"].items() if k not in _INFERENCE_FIELDS}
+        b = {k: v for k, v in ck["model_config"].items() if k not in _INFERENCE_FIELDS}
+        if a != b or ck["vocabulary"] != ckpts[0]["vocabulary"]:
+            raise WeightsError(f"{p} has another architecture or vocabulary than {paths[0]}; they cannot be averaged")
+    config = LangUNetConfig.from_dict({**ckpts[0]["model_config"], **overrides})
+    model = LangUNetEnsemble(config, len(ckpts))
+    for member, ck in zip(model.members, ckpts):
+        member.load_state_dict(ck["state_dict"])
+    meta = {k: v for k, v in ckpts[0].items() if k not in ("state_dict", "optimizer", "rng", "history", "format",
+                                                           "version", "model_config", "vocabulary", "grid",
+                                                           "frame", "members")}
+    meta["ensemble_of"] = [{"path": str(p), "dev_metrics": ck.get("dev_metrics"), "epoch": ck.get("epoch"),
+                            "train_seconds": ck.get("train_seconds"), "train_config": ck.get("train_config")}
+                           for p, ck in zip(paths, ckpts)]
+    return make_checkpoint(model, Vocabulary(tuple(ckpts[0]["vocabulary"])), **meta)

@@ -58,18 +58,17 @@ class SceneTensors:
 def scene_tensors(scenes: Sequence[Sequence[SceneObject]], n_identities: int) -> SceneTensors:
     n_max = max(1, max(len(s) for s in scenes))
     b = len(scenes)
-    pos, ident = torch.zeros(b, n_max, 2), torch.zeros(b, n_max, n_identities)
-    sizes, mask = torch.zeros(b, n_max), torch.zeros(b, n_max, dtype=torch.bool)
+    pos, ident = [[(0.0, 0.0)] * n_max for _ in scenes], [[(0.0,) * n_identities] * n_max for _ in scenes]
+    sizes, mask = [[0.0] * n_max for _ in scenes], [[False] * n_max for _ in scenes]
     for i, scene in enumerate(scenes):
         for j, o in enumerate(scene):
             if len(o.identity) != n_identities:
                 raise ValueError(f"object {o.label or j} has {len(o.identity)} identity channels, "
                                  f"the model expects {n_identities}")
-            pos[i, j] = torch.tensor(o.position_board)
-            ident[i, j] = torch.tensor(o.identity)
-            sizes[i, j] = o.size
-            mask[i, j] = True
-    return SceneTensors(pos, ident, sizes, mask)
+            pos[i][j], ident[i][j], sizes[i][j], mask[i][j] = o.position_board, o.identity, o.size, True
+    return SceneTensors(torch.tensor(pos, dtype=torch.float32).view(b, n_max, 2),
+                        torch.tensor(ident, dtype=torch.float32).view(b, n_max, n_identities),
+                        torch.tensor(sizes, dtype=torch.float32), torch.tensor(mask))
 
 
 def rasterise(grid: Grid, scene: SceneTensors) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:

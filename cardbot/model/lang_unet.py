@@ -49,6 +49,9 @@ class LangUNetConfig:
     #                         uses the soft-argmax, it is differentiable)
     tta_mirror: bool = False  # at inference, average the log heat maps over the scene mirrored in
     #                           x, y and both (direction words swapped by the swap_x/swap_y tables)
+    gated_anchor: int = 0  # K extra channels U2 * g_k, g = Linear([e_3; e_4]) (0 = the paper): the
+    #                        anchor map weighted by the relation, so a convolution can shift it
+    #                        "one pitch left" directly instead of learning that gating itself
     relation_source: str = "embeddings"  # heads 3, 4 sum token "embeddings" (paper) or BiLSTM
     #                                      outputs ("lstm": context, e.g. "two" in "two spaces left")
 
@@ -89,10 +92,13 @@ class InstructionEncoder(nn.Module):
 
     def forward(self, tokens: torch.Tensor, token_mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         emb = self.drop(self.embed(tokens))  # (B, T, D)
-        lengths = token_mask.sum(1).clamp(min=1).cpu()  # (B,)
-        packed = nn.utils.rnn.pack_padded_sequence(emb, lengths, batch_first=True, enforce_sorted=False)
-        h, _ = self.lstm(packed)
-        h, _ = nn.utils.rnn.pad_packed_sequence(h, batch_first=True, total_length=tokens.shape[1])  # (B, T, 2h)
+        if bool(token_mask.all()):  # no padding (one sentence at inference): packing only costs time
+            h, _ = self.lstm(emb)  # (B, T, 2h)
+        else:
+            lengths = token_mask.sum(1).clamp(min=1).cpu()  # (B,)
+            packed = nn.utils.rnn.pack_padded_sequence(emb, lengths, batch_first=True, enforce_sorted=False)
+            h, _ = self.lstm(packed)
+            h, _ = nn.utils.rnn.pad_packed_sequence(h, batch_first=True, total_length=tokens.shape[1])  # (B, T, 2h)
         energy = self.score(h.transpose(1, 2))  # (B, heads, T)
         energy = energy.masked_fill(~token_mask[:, None, :], float("-inf"))
         attn = torch.softmax(energy, dim=-1)  # (B, heads, T); padding gets exactly 0
@@ -141,11 +147,12 @@ class LangUNet(nn.Module):
         self.encoder = InstructionEncoder(c)
         self.select_start = nn.Linear(c.embed_dim, c.n_identities)  # e_1 -> N_o
         self.select_anchor = nn.Linear(c.embed_dim, c.n_identities)  # e_2 -> N_o
-        n_offset = 2 if c.offset_channels else 0
+        n_offset = (2 if c.offset_channels else 0) + c.gated_anchor
         rel_dim = c.embed_dim if c.relation_source == "embeddings" else 2 * c.lstm_hidden
         n_rel = (c.heads - 2) * rel_dim  # e_3, e_4 (and any further heads) tiled
         self.unet = UNet(3 + n_offset + n_rel, c)
-        n_local = 3 + n_offset  # U1, U2, S (, F) skip straight to the head at full resolution
+        n_local = 3 + n_offset  # U1, U2, S (, F, gated U2) skip straight to the head at full resolution
+        self.gate = nn.Linear(2 * rel_dim, c.gated_anchor) if c.gated_anchor else None
         self.head_conv = (nn.Conv2d(c.channels + n_local, c.channels, c.kernel, padding=c.kernel // 2)
                           if c.full_res_head else None)
         n_out = 2 + (4 if c.refine == "learned" else 0)
@@ -161,15 +168,22 @@ class LangUNet(nn.Module):
     def forward(self, tokens: torch.Tensor, token_mask: torch.Tensor, x: torch.Tensor,
                 s: torch.Tensor, f: torch.Tensor) -> LangUNetOutput:
         """tokens (B, T) long, token_mask (B, T) bool, X (B, N_o, H, W), S (B, 1, H, W), F (B, 2, H, W)."""
-        c = self.config
-        b, _, h, w = x.shape
-        o, attn = self._maps(tokens, token_mask, x, s, f)  # (B, n_out, H, W), (B, heads, T)
-        logits = o[:, :2]  # (B, 2, H, W)
-        if c.tta_mirror and not self.training:
-            logits = self._mirrored_mean(tokens, token_mask, x, s, f, logits)
+        logits, o, attn = self.score_maps(tokens, token_mask, x, s, f)
+        return self.decode_maps(logits, o, attn, f)
+
+    def score_maps(self, tokens, token_mask, x, s, f) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(logits (B, 2, H, W), raw head output (B, n_out, H, W), attention (B, heads, T))."""
+        if not (self.config.tta_mirror and not self.training):
+            o, attn = self._maps(tokens, token_mask, x, s, f)
+            return o[:, :2], o, attn
+        return self._mirrored_mean(tokens, token_mask, x, s, f)
+
+    def decode_maps(self, logits, o, attn, f) -> LangUNetOutput:
+        """Spatial softmax, then soft-argmax (training, or decode=softargmax) or the peak cell."""
+        b, _, h, w = logits.shape
         prob = torch.softmax(logits.reshape(b, 2, h * w), -1)  # (B, 2, HW)
         coords = self._coords(f, o).reshape(b, 2, 2, h * w)  # (B, map, xy, HW)
-        if self.training or c.decode == "softargmax":
+        if self.training or self.config.decode == "softargmax":
             points = torch.einsum("bkp,bkcp->bkc", prob, coords)  # (B, 2, 2)
         else:
             peak = prob.argmax(-1)  # (B, 2)
@@ -187,27 +201,36 @@ class LangUNet(nn.Module):
         u2 = torch.einsum("bnhw,bn->bhw", x, sel2)[:, None]  # (B, 1, H, W)
         local = [u1, u2, s] + ([f] if c.offset_channels else [])
         rel = (heads if c.relation_source == "embeddings" else context)[:, 2:]  # (B, heads-2, D or 2h)
+        if self.gate is not None:
+            g = self.gate(rel[:, :2].reshape(b, -1))  # (B, K) from e_3, e_4
+            local.append(u2 * g[:, :, None, None])  # (B, K, H, W)
         rel = rel.reshape(b, -1, 1, 1).expand(-1, -1, h, w)  # (B, (heads-2)*D, H, W)
         up = self.unet(torch.cat(local + [rel], 1))  # (B, C, H, W)
         if self.head_conv is not None:
             return self.out(F.elu(self.head_conv(torch.cat([up] + local, 1)))), attn  # (B, n_out, H, W)
         return self.out(torch.cat([up] + local, 1)), attn
 
-    def _mirrored_mean(self, tokens, token_mask, x, s, f, logits) -> torch.Tensor:
-        """Mean log-probabilities over the scene as given and mirrored in x, y and both; the grid
-        is symmetric about the board centre, so a mirror is a flip of the raster."""
-        b, _, h, w = logits.shape
-        total = torch.log_softmax(logits.reshape(b, 2, -1), -1)  # (B, 2, HW)
-        for axes in ((-1,), (-2,), (-1, -2)):
-            t = tokens
-            ff = f.flip(axes).clone()  # (B, 2, H, W)
+    _MIRRORS = ((), (-1,), (-2,), (-1, -2))  # as given, mirrored in x, in y, in both
+
+    def _mirrored_mean(self, tokens, token_mask, x, s, f) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Mean log-probabilities over the scene as given and mirrored (one batch of 4B); the
+        grid is symmetric about the board centre, so a mirror is a flip of the raster."""
+        b = x.shape[0]
+        ts, xs, ss, fs = [], [], [], []
+        for axes in self._MIRRORS:
+            t, ff = tokens, f.flip(axes).clone() if axes else f  # (B, 2, H, W)
             if -1 in axes:
                 t, ff[:, 0] = self.swap_x[t], -ff[:, 0]  # x offsets change sign
             if -2 in axes:
                 t, ff[:, 1] = self.swap_y[t], -ff[:, 1]
-            o, _ = self._maps(t, token_mask, x.flip(axes), s.flip(axes), ff)
-            total = total + torch.log_softmax(o[:, :2].flip(axes).reshape(b, 2, -1), -1)
-        return (total / 4).view(b, 2, h, w)
+            ts.append(t), xs.append(x.flip(axes) if axes else x), ss.append(s.flip(axes) if axes else s), fs.append(ff)
+        o_all, attn_all = self._maps(torch.cat(ts), token_mask.repeat(4, 1), torch.cat(xs), torch.cat(ss), torch.cat(fs))
+        total = 0
+        for k, axes in enumerate(self._MIRRORS):
+            lg = o_all[k * b:(k + 1) * b, :2]  # (B, 2, H, W)
+            lg = lg.flip(axes) if axes else lg
+            total = total + torch.log_softmax(lg.flatten(2), -1).view_as(lg)
+        return total / 4, o_all[:b], attn_all[:b]
 
     def _coords(self, f: torch.Tensor, o: torch.Tensor) -> torch.Tensor:
         """Board (x, y) each cell stands for, per map: (B, 2, 2, H, W)."""
@@ -220,3 +243,24 @@ class LangUNet(nn.Module):
             delta = torch.tanh(o[:, 2:6]).view(b, 2, 2, *o.shape[-2:]) * half
             return base + delta
         return base
+
+
+class LangUNetEnsemble(nn.Module):
+    """Several Lang-UNets of one config (trained from different seeds or recipes): the mean of
+    their log heat maps is decoded like one model's. Attention comes from the first member."""
+
+    def __init__(self, config: LangUNetConfig, members: int):
+        super().__init__()
+        if members < 2:
+            raise ValueError("an ensemble needs at least 2 members")
+        self.config = config
+        self.members = nn.ModuleList(LangUNet(config) for _ in range(members))
+
+    def forward(self, tokens, token_mask, x, s, f) -> LangUNetOutput:
+        total, first = None, None
+        for m in self.members:
+            logits, o, attn = m.score_maps(tokens, token_mask, x, s, f)
+            logp = torch.log_softmax(logits.flatten(2), -1).view_as(logits)  # (B, 2, H, W)
+            total = logp if total is None else total + logp
+            first = first or (o, attn)
+        return self.members[0].decode_maps(total / len(self.members), first[0], first[1], f)

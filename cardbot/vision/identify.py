@@ -85,9 +85,9 @@ class Identifier:
         try:
             ckpt = torch.load(path, map_location="cpu", weights_only=True)
             self.model = model_from_checkpoint(ckpt)
-        except (ValueError, KeyError, RuntimeError, TypeError, EOFError) as e:
-            raise IdentifierWeightsError(f"{path} is not usable card-identifier weights ({e}); "
-                                         "retrain with `cardbot train identifier`") from None
+        except Exception as e:  # torch.load raises many kinds on a damaged file; all mean the same
+            raise IdentifierWeightsError(f"{path} is not usable card-identifier weights "
+                                         f"({type(e).__name__}: {e}); retrain with `cardbot train identifier`") from None
         self.meta = ckpt.get("meta", {})
         self.path = path
 

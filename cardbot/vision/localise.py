@@ -39,6 +39,7 @@ class CardQuad:
 
 
 CHROMA_WEIGHT = 1.2  # how much colourfulness (max - min channel) counts against whiteness
+MAX_CAST = 30.0  # the most colour cast (max - min channel) that a light gives a white card
 
 
 def light_chroma(bgr: np.ndarray) -> np.ndarray:
@@ -54,7 +55,8 @@ def _white_cast(lab: np.ndarray) -> float:
     """Median chroma of the brightest tenth of the frame: the colour cast of its whites."""
     sub = lab[::4, ::4]  # a sparse sample is plenty for two percentiles
     bright = sub[:, :, 0] > np.percentile(sub[:, :, 0], 90)
-    return float(np.median(sub[:, :, 1][bright])) if np.any(bright) else 0.0
+    cast = float(np.median(sub[:, :, 1][bright])) if np.any(bright) else 0.0
+    return min(cast, MAX_CAST)  # a frame whose brightest parts are coloured has no white to read
 
 
 def _face_mask(lab: np.ndarray) -> tuple:
@@ -369,8 +371,15 @@ def find_card_quads(image_bgr: np.ndarray, h_img_to_table: np.ndarray | None = N
         clean = [q for q in coarse if q.fill >= GOOD_FILL]
         coarse.extend(q for q in _court_candidates(ctx) if not any(_same_place(q, c) for c in clean))
     gray = cv2.cvtColor(image_bgr, cv2.COLOR_BGR2GRAY)  # full res, for refinement
-    refined = [_refine(q, gray, ctx) for q in coarse]
-    quads = _dedupe([q for q in refined if q is not None and _angles_ok(q.corners_px)], merge_near=True)
+    refined: list[CardQuad] = []
+    for q in sorted(coarse, key=lambda c: -c.fill):
+        # a place already explained by a sharply outlined card needs no second guess
+        if any(r.edge_support >= 0.75 and _same_place(q, r) for r in refined):
+            continue
+        r = _refine(q, gray, ctx)
+        if r is not None and _angles_ok(r.corners_px):
+            refined.append(r)
+    quads = _dedupe(refined, merge_near=True)
     return quads if h_img_to_table is not None else _similar_sizes(quads)
 
 
@@ -530,12 +539,14 @@ def _sized_candidates(cnt: np.ndarray, ctx: _Context) -> list[CardQuad]:
         # touching cards are not hidden, but a grid cell only partly covered is no card
         return [CardQuad(order_clockwise(q), 1.0, cut, 0.0, "grid") for q in sized.quads_px
                 if _coverage(q, contour_px) > 0.85]
+    corners = _corner_candidates(contour_px, ctx, cut)
     if sized.kind == "partial":
         q = order_clockwise(sized.quads_px[0])
         visible = cv2.contourArea(contour_px.astype(np.float32)) / max(_poly_area(q), 1e-9)
-        return [CardQuad(q, float(min(visible, 0.9)), cut, 0.0, "partial")]
-    # an irregular region (cards overlapping at odd angles): try watershed pieces by size
-    out = []
+        return [CardQuad(q, float(min(visible, 0.9)), cut, 0.0, "partial")] + corners
+    # an irregular region (cards overlapping at odd angles): try watershed pieces by size,
+    # and cards rebuilt from the square corners of the region
+    out = corners
     for c in _split_region(cnt, ctx.small_bgr):
         piece_px = c.reshape(-1, 2).astype(np.float64) / ctx.scale
         if cv2.contourArea(c) < MIN_AREA_FRAC * ctx.work_size[0] * ctx.work_size[1]:
@@ -548,9 +559,48 @@ def _sized_candidates(cnt: np.ndarray, ctx: _Context) -> list[CardQuad]:
     return out
 
 
+def _corner_candidates(contour_px: np.ndarray, ctx: _Context, cut: bool) -> list[CardQuad]:
+    """Card rectangles built on the square corners of an irregular region (a card partly
+    under others usually still shows a corner): for each corner of about 90 deg on the table
+    with two long enough sides, the known-size card lying either way along them."""
+    from .size_prior import _to_image, _to_table
+
+    wmm, hmm = ctx.card_size_mm
+    pts = _to_table(ctx.h_img_to_table, contour_px)
+    poly = cv2.approxPolyDP(pts.astype(np.float32).reshape(-1, 1, 2), 2.5, True).reshape(-1, 2).astype(np.float64)
+    n = len(poly)
+    if n < 3 or n > 16:
+        return []
+    region = pts.astype(np.float32).reshape(-1, 1, 2)
+    h_inv = np.linalg.inv(ctx.h_img_to_table)
+    out = []
+    for k in range(n):
+        prev, here, nxt = poly[k - 1], poly[k], poly[(k + 1) % n]
+        ea, eb = prev - here, nxt - here
+        la, lb = np.linalg.norm(ea), np.linalg.norm(eb)
+        if la < 0.25 * wmm or lb < 0.25 * wmm:
+            continue
+        ua, ub = ea / la, eb / lb
+        if abs(float(ua @ ub)) > 0.2:  # not within about 12 deg of square
+            continue
+        # a convex corner of the region: its inside lies between the two sides
+        mid = here + 2.0 * (ua + ub)
+        if cv2.pointPolygonTest(region, (float(mid[0]), float(mid[1])), False) < 0:
+            continue
+        for da, db in ((hmm, wmm), (wmm, hmm)):
+            if la > da * 1.1 or lb > db * 1.1:
+                continue
+            rect = np.array([here, here + ub * db, here + ub * db + ua * da, here + ua * da])
+            quad = order_clockwise(_to_image(h_inv, rect))
+            fill = _coverage(quad, contour_px)
+            if fill >= 0.45:
+                out.append(CardQuad(quad, float(min(fill, 0.9)), cut, 0.0, "partial"))
+    return out
+
+
 def _coverage(quad_px: np.ndarray, contour_px: np.ndarray) -> float:
-    """Share of a quad (sampled on a 7 x 7 grid inside it) that lies within a region contour."""
-    t = (np.arange(7) + 0.5) / 7
+    """Share of a quad (sampled on a 5 x 5 grid inside it) that lies within a region contour."""
+    t = (np.arange(5) + 0.5) / 5
     a, b, c, d = quad_px
     u, v = np.meshgrid(t, t)
     pts = ((1 - u)[..., None] * (1 - v)[..., None] * a + u[..., None] * (1 - v)[..., None] * b
@@ -589,8 +639,9 @@ def _refine(q: CardQuad, gray: np.ndarray, ctx: _Context) -> CardQuad | None:
     # the region sits about 2 working px inside the true edge: search past that, then finely
     # a rectangle guessed from a hole sits off by up to its shadow's width: search wider
     search = (6.0 if q.kind == "hole" else 3.0) / scale + 2.0
-    refined, _, _ = refine_quad(gray, quad, search, 0.0 if q.kind == "hole" else 2.0 / scale, skip)
-    refined, support, locked = refine_quad(gray, refined, 2.0, 0.0, skip)
+    refined, support, locked = refine_quad(gray, quad, search, 0.0 if q.kind == "hole" else 2.0 / scale, skip)
+    if support < 1.0 or search > 6.0:  # a second, finer look (the first search was wide)
+        refined, support, locked = refine_quad(gray, refined, 2.0, 0.0, skip)
     if ctx.h_img_to_table is not None and 0.25 < support < 1.0:
         refined = _complete_by_size(refined, locked, ctx)
     cut = q.cut or _touches_border(refined, w, h, 1.0)

@@ -211,10 +211,10 @@ def train(out_path: Path, config: TrainConfig, log=print) -> dict:
     torch.manual_seed(config.seed)
     t0 = time.time()
     bank = FaceBank(config.n_styles, config.seed, config.synthetic_per_card)
-    val_bank = FaceBank(max(4, config.n_styles // 6), config.seed + 10_000,
+    val_bank = FaceBank(max(2, config.n_styles // 6), config.seed + 10_000,
                         max(1, config.synthetic_per_card // 6) if config.synthetic_per_card else 0)  # unseen decks
     val_rng = np.random.default_rng(config.seed + 20_000)
-    val = make_batch(val_bank, val_rng, config.val_samples)
+    val = make_batch(val_bank, val_rng, min(config.val_samples, config.pool))
     log(f"faces drawn ({len(bank.strips)} train, {len(val_bank.strips)} val) in {time.time() - t0:.0f} s")
     rng = np.random.default_rng(config.seed + 1)
     pool_crops, pool_ranks, pool_suits = make_batch(bank, rng, config.pool)

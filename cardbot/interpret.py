@@ -1,0 +1,270 @@
+"""From the language model's heat maps to one card to pick and one spot to put it, or a refusal.
+
+Pure functions (no I/O). The model chooses; this module only reads its output and checks it:
+
+- `identity_encoding(meta)`: how a checkpoint's identity channels describe a card. A Blocks
+  model knows 20 block numbers, so a card is its rank number (A=1 .. K=13), as the paper's demo
+  did; a checkpoint may name another encoding in its metadata ("identity_encoding").
+- `check_instruction(text)`: empty, too long or non-text input is refused before anything runs.
+- `adapt_instruction(text, encoding, vocab)`: card words the model never saw ("card", "ace",
+  "king") read as the words it knows ("block", "1", "13"); the user is shown the result.
+- `check_named_cards(text, cards)`: a rank or card the instruction names must be on the table
+  ("I don't see card 7: the table has A, 3, 5, 9").
+- `choose_pick(heat_start, grid, objects)`: the start map's mass must sit on one card.
+- `place_point(...)`: the end point in table mm, with how concentrated the end map is.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+from .cards import RANKS, SUIT_NAMES, UNKNOWN, parse_code
+from .errors import BadInput, CardbotError
+from .geometry import table_to_board
+
+MAX_CHARS = 400  # an instruction longer than this is not an instruction
+DEFAULT_MAX_TOKENS = 60  # the Blocks corpus's longest sentences are about this long
+MIN_PICK_MASS = 0.5  # share of the start map that must lie on the chosen card
+MIN_PLACE_MASS = 0.05  # below this the end map is spread everywhere: the model has no idea
+CELL_RADIUS = 1.0  # cells within this many cell sides of a card count as the card's
+
+_RANK_WORDS = {"ace": "A", "aces": "A", "jack": "J", "jacks": "J", "queen": "Q", "queens": "Q",
+               "king": "K", "kings": "K"}
+_NUMBER_WORDS = {"one": 1, "two": 2, "three": 3, "four": 4, "five": 5, "six": 6, "seven": 7, "eight": 8,
+                 "nine": 9, "ten": 10}
+_SUIT_WORDS = {"club": "c", "clubs": "c", "diamond": "d", "diamonds": "d", "heart": "h", "hearts": "h",
+               "spade": "s", "spades": "s"}
+_STACK_WORDS = re.compile(r"\b(on top of|onto|on to|stack|pile|cover|covering)\b", re.IGNORECASE)
+
+
+class InterpretRefusal(CardbotError):
+    """The instruction cannot be read as one pick and one place; the message says why."""
+
+    exit_code = 2
+
+
+@dataclass(frozen=True)
+class IdentityEncoding:
+    name: str  # "block-rank": a card is block number = its rank number (A=1 .. K=13)
+    n_identities: int  # channels the model expects
+
+    def vector(self, code: str) -> tuple[float, ...]:
+        """The identity channels of a card; an unreadable card gets none (it is only an obstacle)."""
+        v = [0.0] * self.n_identities
+        if code == UNKNOWN:
+            return tuple(v)
+        if self.name == "block-rank":
+            v[RANKS.index(parse_code(code).rank)] = 1.0  # block n = channel n - 1; A is rank index 0
+            return tuple(v)
+        raise InterpretRefusal(f"the model's identity encoding {self.name!r} is not known to this cardbot; "
+                               "update cardbot or use other weights")
+
+    @property
+    def rank_only(self) -> bool:
+        return self.name == "block-rank"
+
+
+def identity_encoding(meta: dict, n_identities: int) -> IdentityEncoding:
+    """The encoding a checkpoint describes (meta "identity_encoding"), default: Blocks numbers."""
+    name = str(meta.get("identity_encoding", "block-rank"))
+    if name == "block-rank" and n_identities < len(RANKS):
+        raise InterpretRefusal(f"the model has {n_identities} identity channels, too few for 13 ranks; "
+                               "use weights trained on Blocks (20 channels) or on cards")
+    return IdentityEncoding(name, int(n_identities))
+
+
+def check_instruction(text: str, max_tokens: int = DEFAULT_MAX_TOKENS) -> str:
+    """The instruction, stripped; BadInput when it is empty, too long or not text."""
+    if any(0xDC80 <= ord(ch) <= 0xDCFF for ch in text) or "\ufffd" in text:
+        raise BadInput("the instruction contains bytes that are not text (not UTF-8); type it again in plain words")
+    if any(ord(ch) < 32 and ch not in "\t\n\r" or ord(ch) == 127 for ch in text):
+        raise BadInput("the instruction contains control characters; type it again in plain words")
+    stripped = " ".join(text.split())
+    if not stripped:
+        raise BadInput('the instruction is empty; say what to do, e.g. cardbot say "move the 7 left of the 3"')
+    words = stripped.split()
+    if len(stripped) > MAX_CHARS or len(words) > max_tokens:
+        raise BadInput(f"the instruction is too long ({len(words)} words, {len(stripped)} characters); the model "
+                       f"takes at most {max_tokens} words and {MAX_CHARS} characters: say it in one short sentence")
+    return stripped
+
+
+def adapt_instruction(text: str, encoding: IdentityEncoding, vocabulary) -> str:
+    """For a Blocks model: card words it never saw become the words it knows (card 7 -> block 7,
+    king -> 13). Other text is kept as it is (the tokeniser handles case and punctuation)."""
+    if not encoding.rank_only:
+        return text
+
+    def swap(m: re.Match) -> str:
+        w = m.group(0)
+        low = w.lower()
+        if low in ("card", "cards") and low not in vocabulary:
+            return "block" if low == "card" else "blocks"
+        if low in _RANK_WORDS and low not in vocabulary:
+            return str(RANKS.index(_RANK_WORDS[low]) + 1)
+        return w
+
+    return re.sub(r"[A-Za-z]+", swap, text)
+
+
+def _rank_of_token(word: str) -> str | None:
+    if word in _RANK_WORDS:
+        return _RANK_WORDS[word]
+    if word.isdigit() and 1 <= int(word) <= 13:
+        return RANKS[int(word) - 1]
+    if word in _NUMBER_WORDS:
+        return RANKS[_NUMBER_WORDS[word] - 1]
+    return None
+
+
+def named_cards(text: str) -> list[tuple[str, str | None]]:
+    """The (rank, suit or None) of each card the instruction names: "card 7", "the king", "7 of
+    hearts", "the 10". Numbers that count ("two spaces") are not names."""
+    words = re.sub(r"[^a-z0-9]+", " ", text.lower()).split()
+    found: list[tuple[str, str | None]] = []
+    for i, w in enumerate(words):
+        after = words[i + 1] if i + 1 < len(words) else ""
+        before = words[i - 1] if i > 0 else ""
+        rank = _rank_of_token(w)
+        if rank is None:
+            if w.isdigit() and before in ("card", "cards", "block", "number"):
+                found.append((w, None))  # "card 20": a number no card has
+            continue
+        counts = after in ("space", "spaces", "card", "cards", "row", "rows", "column", "columns", "inch",
+                           "inches", "cm", "mm", "times", "places", "steps", "spots", "widths", "lengths")
+        named_by = before in ("card", "cards", "block", "number")
+        if w == "one" and not named_by:
+            continue  # "the one on the left" is a pronoun, not the ace
+        is_name = (w in _RANK_WORDS or w.isdigit() or named_by or before in ("the", "a", "an")
+                   or after == "of") and not counts
+        if not is_name:
+            continue
+        suit = None
+        if after == "of" and i + 2 < len(words) and words[i + 2] in _SUIT_WORDS:
+            suit = _SUIT_WORDS[words[i + 2]]
+        found.append((rank, suit))
+    return found
+
+
+def table_summary(codes: Sequence[str]) -> str:
+    """"5d, 9c, 9s, Qc" in rank order: what the user is told the table has."""
+    readable = [c for c in codes if c != UNKNOWN]
+    order = sorted(readable, key=lambda c: (RANKS.index(parse_code(c).rank), parse_code(c).suit))
+    text = ", ".join(order) if order else "no readable card"
+    n_unknown = len(codes) - len(readable)
+    return text + (f" and {n_unknown} unreadable" if n_unknown else "")
+
+
+def check_named_cards(text: str, codes: Sequence[str]) -> None:
+    """InterpretRefusal when the instruction names a card that is not on the table."""
+    present = [parse_code(c) for c in codes if c != UNKNOWN]
+    for rank, suit in named_cards(text):
+        if rank not in RANKS:
+            raise InterpretRefusal(f"there is no card {rank}: cards go A, 2-10, J, Q, K; "
+                                   f"the table has {table_summary(codes)}")
+        if not any(c.rank == rank and (suit is None or c.suit == suit) for c in present):
+            what = f"the {rank} of {SUIT_NAMES[suit]}" if suit else f"card {rank}"
+            raise InterpretRefusal(f"I don't see {what}: the table has {table_summary(codes)}")
+
+
+def wants_stack(text: str) -> bool:
+    """Did the user ask to put the card on top of another?"""
+    return bool(_STACK_WORDS.search(text))
+
+
+@dataclass(frozen=True)
+class PickChoice:
+    index: int  # into the objects / cards given
+    mass: float  # share of the start map on this card
+    masses: tuple[float, ...]  # per card
+
+
+def object_masses(heat: np.ndarray, centres_x: np.ndarray, centres_y: np.ndarray, cell: float,
+                  positions_board: np.ndarray) -> np.ndarray:
+    """Share of a heat map (H, W) on each object: each cell counts for the nearest object within
+    CELL_RADIUS cells. positions_board (N, 2) -> (N,)."""
+    if len(positions_board) == 0:
+        return np.zeros(0)
+    gx, gy = np.meshgrid(centres_x, centres_y)  # (H, W) each, row 0 on top
+    cells = np.stack([gx.ravel(), gy.ravel()], axis=1)  # (H*W, 2)
+    d = np.linalg.norm(cells[:, None, :] - positions_board[None, :, :], axis=2)  # (H*W, N)
+    nearest = d.argmin(axis=1)  # (H*W,)
+    near = d[np.arange(len(cells)), nearest] <= CELL_RADIUS * cell  # (H*W,)
+    flat = np.asarray(heat, dtype=np.float64).ravel()  # (H*W,)
+    return np.bincount(nearest[near], weights=flat[near], minlength=len(positions_board))  # (N,)
+
+
+def choose_pick(heat_start: np.ndarray, grid, positions_board: np.ndarray, codes: Sequence[str],
+                encoding: IdentityEncoding, min_mass: float = MIN_PICK_MASS) -> PickChoice:
+    """The card the start map points at, or InterpretRefusal saying why there is none."""
+    masses = object_masses(heat_start, grid.centres_x().numpy(), grid.centres_y().numpy(), grid.cell,
+                           np.asarray(positions_board, dtype=np.float64).reshape(-1, 2))
+    if len(masses) == 0:
+        raise InterpretRefusal("I don't see any cards on the table; put some in the camera's view")
+    best = int(np.argmax(masses))
+    mass = float(masses[best])
+    if mass < min_mass:
+        second = np.argsort(masses)[::-1][:2]
+        guesses = " or ".join(_label(codes[i]) for i in second if masses[i] > 0.05) or "no card"
+        raise InterpretRefusal(f"I am not sure which card you mean: the model's pick is spread out "
+                               f"({mass:.0%} on the likeliest card, {guesses}; {min_mass:.0%} needed); "
+                               "name the card more clearly")
+    code = codes[best]
+    if code == UNKNOWN:
+        raise InterpretRefusal("the card you mean is one I cannot read (its index is hidden or blurred); "
+                               "turn it face up and fully into view")
+    twins = [c for i, c in enumerate(codes) if i != best and c != UNKNOWN and _same_identity(c, code, encoding)]
+    if twins:
+        names = " and ".join(_label(c) for c in [code, *twins])
+        why = " (this model tells cards apart by rank only)" if encoding.rank_only else ""
+        raise InterpretRefusal(f"two cards match: {names}; say which{why}, or take one away")
+    return PickChoice(best, mass, tuple(float(m) for m in masses))
+
+
+def _same_identity(a: str, b: str, encoding: IdentityEncoding) -> bool:
+    return encoding.vector(a) == encoding.vector(b)
+
+
+def _label(code: str) -> str:
+    from .planner import card_name
+
+    return "the " + card_name(code)
+
+
+@dataclass(frozen=True)
+class PlaceChoice:
+    target_board: tuple[float, float]
+    target_mm: tuple[float, float]
+    mass: float  # share of the end map within one cell of the target
+
+
+def place_point(end_board: Sequence[float], heat_end: np.ndarray, grid, pitch_mm: tuple[float, float],
+                min_mass: float = MIN_PLACE_MASS) -> PlaceChoice:
+    """The model's end point in table mm; InterpretRefusal when the end map has no clear peak."""
+    from .geometry import board_to_table
+
+    point = np.asarray(end_board, dtype=np.float64).reshape(1, 2)  # (1, 2)
+    if not np.all(np.isfinite(point)):
+        raise InterpretRefusal("the model gave no usable place (not a number); try rephrasing")
+    mass = float(object_masses(heat_end, grid.centres_x().numpy(), grid.centres_y().numpy(), grid.cell, point)[0])
+    if mass < min_mass:
+        raise InterpretRefusal(f"I am not sure where to put it: the model's place is spread out ({mass:.0%} near "
+                               "its best spot); say where more plainly, e.g. \"one space left of the 3\"")
+    target_mm = board_to_table(point, pitch_mm)[0]
+    return PlaceChoice((float(point[0, 0]), float(point[0, 1])), (float(target_mm[0]), float(target_mm[1])), mass)
+
+
+def board_positions(centers_mm: np.ndarray, pitch_mm: tuple[float, float]) -> np.ndarray:
+    """(N, 2) table mm -> (N, 2) board units."""
+    if len(centers_mm) == 0:
+        return np.zeros((0, 2))
+    return table_to_board(centers_mm, pitch_mm)
+
+
+def card_size_board(card_size_mm: tuple[float, float], pitch_mm: tuple[float, float]) -> float:
+    """A card's side in board units (a Blocks block is 0.1524 on a pitch of 1/6)."""
+    return float(np.mean(np.asarray(card_size_mm) / np.asarray(pitch_mm)) / 6.0)

@@ -1,0 +1,127 @@
+"""interpret: instruction checks, card words, named cards, heat-map mass -> one card or a refusal."""
+
+import numpy as np
+import pytest
+
+from cardbot import interpret as ip
+from cardbot.errors import BadInput
+from cardbot.language import Vocabulary
+from cardbot.model.grid import Grid
+
+GRID = Grid()  # 13 x 13, cell 1/6
+ENC = ip.IdentityEncoding("block-rank", 20)
+
+
+def heat_at(points_and_mass):
+    """A (13, 13) heat map with the given mass at the cells of the given board points."""
+    heat = np.zeros((13, 13))
+    for (x, y), m in points_and_mass:
+        row, col = (int(v) for v in GRID.cell_of(__import__("torch").tensor([x, y])))
+        heat[row, col] += m
+    return heat
+
+
+@pytest.mark.parametrize("text", ["", "   ", "\t\n"])
+def test_empty_instruction_is_bad_input(text):
+    with pytest.raises(BadInput, match="empty"):
+        ip.check_instruction(text)
+
+
+def test_too_long_instruction_is_bad_input():
+    with pytest.raises(BadInput, match="too long"):
+        ip.check_instruction("move " * (ip.DEFAULT_MAX_TOKENS + 1))
+
+
+def test_non_text_bytes_are_bad_input():
+    raw = b"move the \xff\xfe 7".decode("utf-8", errors="surrogateescape")
+    with pytest.raises(BadInput, match="not text"):
+        ip.check_instruction(raw)
+    with pytest.raises(BadInput, match="control"):
+        ip.check_instruction("move\x00 the 7")
+
+
+def test_check_instruction_tidies_whitespace():
+    assert ip.check_instruction("  move   the 7\tleft ") == "move the 7 left"
+
+
+def test_card_words_become_block_words_for_a_blocks_model():
+    vocab = Vocabulary(("<pad>", "<unk>", "block", "move", "the", "left", "of"))
+    assert ip.adapt_instruction("Move card 7 left of the King", ENC, vocab) == "Move block 7 left of the 13"
+    assert ip.adapt_instruction("move the ace", ENC, vocab) == "move the 1"
+    # a vocabulary that knows "card" keeps it
+    vocab2 = Vocabulary(("<pad>", "<unk>", "card", "move"))
+    assert ip.adapt_instruction("move card 7", ENC, vocab2) == "move card 7"
+
+
+def test_named_cards_skip_counts():
+    assert ip.named_cards("move card 7 two spaces left of the 3") == [("7", None), ("3", None)]
+    assert ip.named_cards("put the queen of hearts on the king") == [("Q", "h"), ("K", None)]
+    assert ip.named_cards("move the one on the left one space up") == []
+
+
+def test_missing_named_card_is_refused_with_the_table():
+    with pytest.raises(ip.InterpretRefusal, match=r"I don't see card 7: the table has A[a-z], 3s, 5d, 9c"):
+        ip.check_named_cards("move card 7 left of the 3", ["9c", "3s", "Ah", "5d"])
+    with pytest.raises(ip.InterpretRefusal, match="the 7 of hearts"):
+        ip.check_named_cards("move the 7 of hearts up", ["7c", "3s"])
+    with pytest.raises(ip.InterpretRefusal, match="no card 20"):
+        ip.check_named_cards("move block 20 up", ["7c"])
+    ip.check_named_cards("move the 7 of clubs two spaces up", ["7c", "3s"])  # present: no error
+
+
+def test_pick_is_the_card_holding_the_mass():
+    pos = np.array([[0.0, 0.0], [0.5, 0.5], [-0.5, 0.0]])
+    heat = heat_at([((0.5, 0.5), 0.9), ((0.0, 0.0), 0.1)])
+    choice = ip.choose_pick(heat, GRID, pos, ["7c", "3s", "Ah"], ENC)
+    assert choice.index == 1 and choice.mass == pytest.approx(0.9)
+    assert choice.masses[0] == pytest.approx(0.1) and choice.masses[2] == 0.0
+
+
+def test_spread_mass_is_refused():
+    pos = np.array([[0.0, 0.0], [0.5, 0.5]])
+    heat = heat_at([((0.5, 0.5), 0.4), ((0.0, 0.0), 0.3), ((-0.8, -0.8), 0.3)])
+    with pytest.raises(ip.InterpretRefusal, match="not sure which card"):
+        ip.choose_pick(heat, GRID, pos, ["7c", "3s"], ENC)
+
+
+def test_two_cards_of_one_rank_are_refused_for_a_rank_only_model():
+    pos = np.array([[0.0, 0.0], [0.5, 0.5]])
+    heat = heat_at([((0.0, 0.0), 0.95)])
+    with pytest.raises(ip.InterpretRefusal, match="two cards match: the 7 of hearts and the 7 of clubs; say which"):
+        ip.choose_pick(heat, GRID, pos, ["7h", "7c"], ENC)
+
+
+def test_unreadable_card_cannot_be_picked():
+    pos = np.array([[0.0, 0.0]])
+    with pytest.raises(ip.InterpretRefusal, match="cannot read"):
+        ip.choose_pick(heat_at([((0.0, 0.0), 1.0)]), GRID, pos, ["unknown"], ENC)
+
+
+def test_no_cards_is_refused():
+    with pytest.raises(ip.InterpretRefusal, match="don't see any cards"):
+        ip.choose_pick(np.zeros((13, 13)), GRID, np.zeros((0, 2)), [], ENC)
+
+
+def test_identity_vector_is_rank_number():
+    v = ENC.vector("Kh")
+    assert len(v) == 20 and v[12] == 1.0 and sum(v) == 1.0
+    assert ENC.vector("As")[0] == 1.0
+    assert sum(ENC.vector("unknown")) == 0.0
+    with pytest.raises(ip.InterpretRefusal, match="too few"):
+        ip.identity_encoding({}, 10)
+    with pytest.raises(ip.InterpretRefusal, match="not known"):
+        ip.identity_encoding({"identity_encoding": "colour-wheel"}, 20).vector("7h")
+
+
+def test_place_point_maps_board_to_table_mm():
+    pitch = (73.0, 98.0)
+    spot = ip.place_point((1 / 6, -1 / 6), heat_at([((1 / 6, -1 / 6), 0.8)]), GRID, pitch)
+    assert spot.target_mm == pytest.approx((73.0, -98.0))
+    assert spot.mass == pytest.approx(0.8)
+    with pytest.raises(ip.InterpretRefusal, match="where to put it"):
+        ip.place_point((0.0, 0.0), np.full((13, 13), 1 / 169), GRID, pitch)
+
+
+def test_stack_words():
+    assert ip.wants_stack("put the 7 on top of the 3")
+    assert not ip.wants_stack("put the 7 above the 3")

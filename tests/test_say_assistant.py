@@ -1,0 +1,122 @@
+"""The Assistant pipeline in process: stages, the SimWorld loop, an arm alarm mid-move."""
+
+import dataclasses
+
+import numpy as np
+
+import pytest
+
+from cardbot.arm import protocol as p
+from cardbot.arm.base import ArmAlarm
+from cardbot.assistant import Assistant, AssistantConfig, default_weights_path, reachable_deal, \
+    virtual_calibration
+from cardbot.errors import BadInput
+from cardbot.sim.dobot_faults import Faults
+from cardbot.sim.tabletop import default_camera
+from test_say_cli import WEIGHTS, needs_weights
+
+INSTRUCTION = "move the 5 a little to the right"
+
+
+@pytest.fixture()
+def home(tmp_path, monkeypatch):
+    monkeypatch.setenv("CARDBOT_HOME", str(tmp_path))
+    monkeypatch.delenv("CARDBOT_CALIBRATION", raising=False)
+
+
+def test_default_weights_prefer_the_cards_model(tmp_path, monkeypatch):
+    import cardbot.assistant as a
+
+    monkeypatch.setattr(a, "weights_dir", lambda: tmp_path)
+    assert default_weights_path().name == "blocks-lang-unet.pt"
+    (tmp_path / "cardbot-lang-unet.pt").write_bytes(b"x")
+    assert default_weights_path().name == "cardbot-lang-unet.pt"
+
+
+def test_virtual_calibration_matches_the_camera():
+    cam = default_camera()
+    cal = virtual_calibration(cam)
+    pts_mm = [[0.0, 0.0], [100.0, -50.0], [-200.0, 120.0]]
+    assert cal.px_to_table(cam.table_to_image(pts_mm)).ravel() == pytest.approx(np.ravel(pts_mm), abs=0.05)
+    # the arm stands 225 mm below the table centre, facing +y: table (0, 0) is arm (225, 0)
+    assert cal.table_to_arm_mm([[0.0, 0.0]])[0] == pytest.approx([225.0, 0.0])
+
+
+def test_reachable_deal_stays_in_the_task_area():
+    cam = default_camera()
+    cal = virtual_calibration(cam)
+    for seed in (1, 2, 3):
+        scene = reachable_deal(seed, cal, cam)
+        assert scene.cards
+        for c in scene.cards:
+            assert abs(c.center_mm[0]) <= 110 + 15 and abs(c.center_mm[1]) <= 60 + 15
+
+
+def _chosen_move(bot):
+    """The 5 of hearts on deal 8, and a free, reachable spot chosen here (not by the model), so
+    plan -> execute -> verify is tested whatever the weights predict."""
+    from cardbot.assistant import Pick, Place
+
+    dets = bot.detect(bot.capture())
+    i = next(k for k, d in enumerate(dets) if d.card == "5h")
+    pick = Pick("5h", dets[i].center_px, dets[i].center_mm, 1.0, i)
+    target_mm = (60.0, -20.0)
+    px = bot.calibration.table_to_px([target_mm])[0]
+    return dets, pick, Place((0.0, 0.0), target_mm, (float(px[0]), float(px[1])), 1.0)
+
+
+@needs_weights
+def test_stages_in_dry_run(home):
+    with Assistant(AssistantConfig(camera="sim:8", weights=str(WEIGHTS))) as bot:
+        with pytest.raises(BadInput):
+            bot.say("   ")
+        r = bot.say("move the 5 up")
+        assert r.pick is None or r.pick.card == "5h"
+        assert r.model.heat_start.shape == (13, 13) and r.model.attention.shape[0] == 4
+        assert r.result["moved"] is False and any("dry run" in n for n in r.notes)
+        with pytest.raises(dataclasses.FrozenInstanceError):
+            r.refusal = "x"
+
+
+@needs_weights
+def test_plan_execute_verify_in_the_sim_world(home):
+    with Assistant(AssistantConfig(camera="sim:8", arm="sim", weights=str(WEIGHTS))) as bot:
+        dets, pick, place = _chosen_move(bot)
+        bot.connect_arm()
+        plan = bot.plan(pick, place, dets, "move the 5 there")
+        assert plan.place_mm == pytest.approx(place.target_mm)
+        res = bot.execute(plan)
+        assert res.ok and res.steps_done == 7
+        truth = {c.code: c.center_mm for c in bot.world.scene.cards}
+        assert truth["5h"] == pytest.approx(place.target_mm, abs=1.5)  # the card really is there
+        v = bot.verify(plan)
+        # verify measures with the detector, so its error includes the detector's (a few mm here)
+        assert v.found and v.error_mm == pytest.approx(np.hypot(*np.subtract(v.center_mm, place.target_mm)))
+        assert v.error_mm < 10.0, v
+
+
+@needs_weights
+def test_alarm_mid_move_stops_and_reports(home):
+    with Assistant(AssistantConfig(camera="sim:8", arm="sim", weights=str(WEIGHTS))) as bot:
+        dets, pick, place = _chosen_move(bot)
+        bot.connect_arm()
+        plan = bot.plan(pick, place, dets, "move the 5 there")
+        bot.world.simulator.faults = Faults(alarm_mid_move=p.Alarm.LOSE_STEP_AXIS1)
+        res = bot.execute(plan)
+        assert not res.ok and res.error_type == "ArmAlarm" and "alarm" in res.error
+        assert not bot.world.simulator.pump_on  # stopped, pump off
+
+
+def test_alarm_at_connect_refuses_before_anything(home, monkeypatch):
+    """Isolates connect_arm's check (the real backend clears alarms it finds at connect)."""
+    bot = Assistant(AssistantConfig(arm="dobot"))
+
+    class AlarmedArm:
+        connected = True
+
+        def alarms(self):
+            return frozenset({p.Alarm.LOSE_STEP_AXIS1})
+
+    bot.arm = AlarmedArm()
+    with pytest.raises(ArmAlarm, match="in alarm"):
+        bot.connect_arm()
