@@ -17,7 +17,8 @@ Scoring (each detection is matched to the nearest unmatched true card centre wit
   is readable (not cut, visible_fraction >= 0.9); "unknown" counts as not right; the share of
   confidently wrong codes is reported too.
 - centre error: px between detected and true centre, found cards neither cut nor occluded.
-- time: median wall time of detect() per frame (identification included, torch 1 thread).
+- time: median wall time of detect() per frame (identification included, torch and OpenCV
+  1 thread), and its CPU time (steadier than wall time when other jobs share the cores).
 """
 
 from __future__ import annotations
@@ -88,15 +89,16 @@ def run(n: int, cache: Path | None, render_only: bool = False) -> dict:
 
     ident = None if render_only else load_identifier()
     c: Counter = Counter()
-    errors, times, wrong = [], [], []
+    errors, times, cpu_times, wrong = [], [], [], []
     for k in range(n):
         seed = SEED_BASE + k
         image, truth, h_i2t, layout = scene_frame(seed, cache)
         if render_only:
             continue
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         dets = detect(image, h_i2t, identifier=ident)
         times.append(time.perf_counter() - t0)
+        cpu_times.append(time.process_time() - c0)
         m = match(dets, truth)
         c["detections"] += len(dets)
         c["matched_detections"] += len(m)
@@ -136,6 +138,7 @@ def run(n: int, cache: Path | None, render_only: bool = False) -> dict:
         "median_centre_error_px": statistics.median(errors) if errors else float("nan"),
         "p90_centre_error_px": float(np.percentile(errors, 90)) if errors else float("nan"),
         "median_time_ms": 1000 * statistics.median(times),
+        "median_cpu_ms": 1000 * statistics.median(cpu_times),
         "counted_cards": c["counted"],
         "hidden_cards_found": f"{c['hidden_found']}/{c['hidden']}",
         "cut_flagged": f"{c['cut_flagged']}/{c['cut_found']}",
@@ -161,7 +164,8 @@ def write_report(res: dict, path: Path, command: str) -> None:
              f"| reported unknown | {res['identity_unknown']:.4f} | |",
              f"| median centre error | {res['median_centre_error_px']:.3f} px | < 1 px |",
              f"| 90th pct centre error | {res['p90_centre_error_px']:.3f} px | |",
-             f"| median detect time per frame | {res['median_time_ms']:.1f} ms | <= 25 ms |",
+             f"| median detect time per frame (wall) | {res['median_time_ms']:.1f} ms | <= 25 ms |",
+             f"| median detect CPU time per frame | {res['median_cpu_ms']:.1f} ms | |",
              "", f"Counted cards: {res['counted_cards']}; more-hidden cards found anyway: {res['hidden_cards_found']}; "
              f"found cut cards flagged cut: {res['cut_flagged']}.", "",
              "Recall per layout: " + ", ".join(f"{k} {v}" for k, v in res["per_layout_recall"].items()), "",

@@ -6,6 +6,7 @@ python benchmarks/bench_model.py [--quick] [--weights PATH]  -> benchmarks/resul
 from __future__ import annotations
 
 import argparse
+import os
 import platform
 import statistics
 import sys
@@ -51,7 +52,8 @@ def main() -> None:
         "",
         f"- weights: `{args.weights.relative_to(ROOT) if args.weights.is_relative_to(ROOT) else args.weights}`, "
         f"{params} parameters, grid {loaded.model.config.grid_width}x{loaded.model.config.grid_height}",
-        f"- machine: {platform.processor() or platform.machine()}, torch {torch.__version__}",
+        f"- machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}, "
+        f"load average at the end {os.getloadavg()[0]:.2f} (other jobs share the CPU)",
         f"- one instruction (tokenise + rasterise 20 blocks + forward): median **{med:.2f} ms**, "
         f"p90 {p90:.2f} ms, min {times_ms[0]:.2f} ms, max {times_ms[-1]:.2f} ms",
         f"- target: median <= 10 ms: {'met' if med <= 10 else 'NOT met'}",

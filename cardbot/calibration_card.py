@@ -104,8 +104,10 @@ def _rough_quad(cnt: np.ndarray) -> Optional[np.ndarray]:
 
     hull = cv2.convexHull(cnt)
     hull_area = float(cv2.contourArea(hull))
-    if hull_area <= 0 or cv2.contourArea(cnt) / hull_area < 0.9:
-        return None  # concave: a hand, two cards touching
+    # On a table nearly as bright as the card only its white margin shows as "brighter": a ring,
+    # maybe broken by the print, so its outline can be concave; the hull's shape decides instead.
+    if hull_area <= 0 or cv2.contourArea(cnt) / hull_area < 0.3:
+        return None  # mostly empty inside its hull: not one object
     perimeter = cv2.arcLength(hull, True)
     for eps in (0.01, 0.02, 0.03, 0.05, 0.08):
         approx = cv2.approxPolyDP(hull, eps * perimeter, True)

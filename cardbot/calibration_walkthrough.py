@@ -28,6 +28,7 @@ from .intrinsics import Intrinsics
 
 ARROWS = {"\x1b[A": (1.0, 0.0), "\x1b[B": (-1.0, 0.0), "\x1b[D": (0.0, 1.0), "\x1b[C": (0.0, -1.0)}
 MIN_POINTS = 4
+MAX_TRIES = 3  # measurements of one point before the walkthrough gives up
 
 
 class Prompter(Protocol):
@@ -187,7 +188,7 @@ class Walkthrough:
     # ---- step 2: one point ----
     def measure_point(self, label: str, target_arm_mm: tuple[float, float]) -> PointRecord:
         """Move over the point, let the user place (or jog onto) the card, park, find the card."""
-        while True:
+        for attempt in range(1, MAX_TRIES + 1):
             self.arm.move_to(target_arm_mm[0], target_arm_mm[1], self._hover_z(), mode="jump")
             if self.helper is not None:
                 self.helper.place_card_under_cup(self.opt.card_code)
@@ -210,9 +211,12 @@ class Walkthrough:
                 why = f"no whole card found, only {found.others} other change(s): keep hands and the arm out of view"
             else:
                 why = f"{found.describe()} found: leave exactly one card on the table, fully in view"
+            if attempt == MAX_TRIES:
+                raise CalibrationError(f"{label}: {why} ({MAX_TRIES} tries); fix the scene and run the walkthrough again")
             answer = self.ui.ask(f"{label}: {why}. [r]edo this point or [s]kip it?", "r").strip().lower()
             if answer.startswith("s"):
                 raise Skip()
+        raise CalibrationError(f"{label}: no card measured")  # not reached: the loop returns or raises
 
     def _jog_loop(self, question: str) -> None:
         while True:

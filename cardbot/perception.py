@@ -8,7 +8,7 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from .camera import Frame, FrameSource, VirtualTableSource
+from .camera import Frame, FrameSource
 from .config import Settings
 
 ImageToTable = Callable[[np.ndarray], np.ndarray]  # (N, 2) px -> (N, 2) mm
@@ -25,10 +25,11 @@ class Perception:
 
     @classmethod
     def for_source(cls, source: FrameSource, settings: Settings) -> "Perception":
-        if isinstance(source, VirtualTableSource):
-            # The virtual tabletop knows its camera exactly; a walkthrough-made calibration can replace this.
-            return cls(source.camera.image_to_table, "calibration: the virtual tabletop's exact camera model")
-        return cls(None, "no calibration: centres are in pixels only (run `cardbot calibrate` to get table mm)")
+        """Use the calibration the settings name, the shipped one for the virtual tabletop, or the newest."""
+        from .calibration import resolve_calibration
+
+        cal, note = resolve_calibration(settings, source.spec)
+        return cls(cal.px_to_table if cal is not None else None, note)
 
     def detect(self, frame: Frame) -> list:
         from .vision.detector import detect

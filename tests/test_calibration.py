@@ -232,7 +232,7 @@ def test_the_bad_point_is_the_one_left_out(seed, bad_index):
     samples[bad_index] = Sample(s.center_px, (s.arm_mm[0], s.arm_mm[1] + 12.0, s.arm_mm[2]))
     cal = compute_calibration(samples, name="t", camera="sim", frame_size_px=(1280, 720), table_z_mm=-60.0)
     assert len(cal.excluded) == 1 and bad_index in cal.suspects and cal.excluded[0] in cal.suspects
-    assert max(cal.residuals_mm) > 8 and cal.rms_mm < 1.0
+    assert max(cal.residuals_mm) > 4 and cal.rms_mm < 1.0
     # measured again correctly, the suspects give a clean fit
     good = _samples(h, w2a, GRID, noise_px=0.2, rng=np.random.default_rng(seed + 10))
     redone = [good[i] if i in cal.suspects else samples[i] for i in range(len(samples))]

@@ -104,9 +104,9 @@ def test_bad_point_is_flagged_and_redone():
         result = wt.calibrate()
     finally:
         world.arm.disconnect()
-    flagged = [q for q in ui.asked if "off the others' fit" in q]
-    assert flagged and flagged[0].startswith("point 3 is")
-    assert result.redone == [2]
+    flagged = [q for q in ui.asked if "mm off" in q]
+    assert len(flagged) == 1 and "3" in flagged[0].split("mm off")[0]
+    assert 2 in result.redone and any(q.startswith("point 3 (redo)") for q in ui.asked)
     assert result.calibration.excluded == () and result.calibration.rms_mm < 1.0
 
 
@@ -136,14 +136,32 @@ def test_missing_card_asks_to_redo():
     assert len(result.records) == 4 and result.calibration.rms_mm < 1.0
 
 
-def test_two_cards_and_skips_below_four_points_refused():
-    world = SimWorld(7)
-    world.source.scene = world.scene.with_cards([CardPlacement("2h", (100.0, 55.0))])  # left before the background
+def test_two_cards_are_refused_after_three_tries():
+    world = SimWorld(2)
 
-    def rule(q):
-        return "s" if q.startswith("point 2/4") or q.startswith("point 3/4") else None
+    class Messy:  # puts the card under the cup, and a second card lies on the table too
+        def place_card_under_cup(self, code="Qs"):
+            world.place_card_under_cup(code)
+            if "5c" not in world.scene.codes:
+                world.source.scene = world.scene.with_cards(world.scene.cards + (CardPlacement("5c", (90.0, 40.0)),))
 
-    ui = Scripted(rule)
+        def cup_touches_table(self, tolerance_mm=0.5):
+            return world.cup_touches_table(tolerance_mm)
+
+    ui = Scripted()
+    wt = Walkthrough(world.source, world.arm, ui, WalkthroughOptions(name="w", points=4, table_z_mm=-44.7),
+                     helper=Messy())
+    try:
+        with pytest.raises(CalibrationError, match=r"2 card\(s\) found: leave exactly one card .*3 tries"):
+            wt.calibrate()
+    finally:
+        world.arm.disconnect()
+    assert sum("leave exactly one card" in q for q in ui.asked) == 2
+
+
+def test_skipping_below_four_points_refused():
+    world = SimWorld(8)
+    ui = Scripted(lambda q: "s" if q.startswith(("point 2/4", "point 3/4")) else None)
     wt = Walkthrough(world.source, world.arm, ui, WalkthroughOptions(name="w", points=4, table_z_mm=-44.7),
                      helper=world)
     try:

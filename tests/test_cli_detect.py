@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from cardbot.calibration import load_calibration, virtual_tabletop_calibration_path
 from cardbot.camera import open_source
 from cardbot.cli.app import app
 
@@ -40,10 +41,12 @@ def test_json_on_the_virtual_tabletop_matches_the_truth(sim_frame):
     _check_schema(items, calibrated=True)
     truth = {c.code: c for c in sim_frame.truth.cards if not c.cut}
     assert sorted(d["card"] for d in items) == sorted(truth)
+    cal = load_calibration(virtual_tabletop_calibration_path())  # what `detect` uses for sim cameras
     for d in items:
         t = truth[d["card"]]
         assert np.hypot(*(np.subtract(d["center_px"], t.center_px))) < 2.0
-        assert np.hypot(*(np.subtract(d["center_mm"], t.center_mm))) < 2.0
+        assert np.hypot(*(np.subtract(d["center_mm"], cal.px_to_table([t.center_px])[0]))) < 1.5
+    assert "shipped for the virtual tabletop" in r.stderr
 
 
 def test_table_and_overlay_from_an_image_file(tmp_path, sim_frame):

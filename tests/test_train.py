@@ -151,3 +151,26 @@ def test_torchrun_ddp_two_cpu_processes(tmp_path):
     ckpt = torch.load(paths_for(out)[1], weights_only=True)
     assert ckpt["world_size"] == 2 and ckpt["epoch"] == 2
     assert len(ckpt["data"]["train_sha256"]) == 64
+
+
+def test_selection_only_examples_mask_the_end_loss():
+    """An example without an end (a card to pick, nowhere to put it) adds no end loss, and scenes
+    of different sizes batch together."""
+    from cardbot.data import Example
+    from cardbot.model.grid import SceneObject, rasterise
+    from cardbot.model.lang_unet import LangUNet, LangUNetConfig
+    from cardbot.training.loop import loss_fn
+
+    objs = [SceneObject((0.1 * k - 0.5, 0.2), tuple(float(k == j) for j in range(4)), 0.1) for k in range(3)]
+    pick = Example("pick block 2", tuple(objs), (-0.4, 0.2), None)
+    move = Example("move block 1 left", tuple(objs[:2]), (-0.5, 0.2), (-0.6667, 0.2))
+    vocab = build_vocab([pick, move], 4)
+    data, _ = encode([pick, move], vocab, 4)
+    assert data.has_end.tolist() == [False, True] and data.scene.mask.sum(1).tolist() == [3, 2]
+    model = LangUNet(LangUNetConfig(vocab_size=len(vocab), n_identities=4, channels=8, embed_dim=8,
+                                    lstm_hidden=8)).train()
+    out = model(data.tokens, data.token_mask, *rasterise(model.config.grid(), data.scene))
+    full = loss_fn(out, data, model, ce_weight=0.0)
+    start_only = (out.start - data.start).abs().sum(1).sum() / 2
+    end_move = (out.end[1] - data.end[1]).abs().sum() / 2
+    assert torch.allclose(full, start_only + end_move)

@@ -157,3 +157,16 @@ def test_upright_corners_and_angle_pure():
     # landscape: the angle is reported in (-90, 90]
     side = (quad - [40, 55]) @ np.array([[0, 1], [-1, 0]]).T + [40, 55]
     assert card_angle_deg(upright_corners(side, None), None) == pytest.approx(90.0)
+
+
+def test_a_callable_calibration_works_like_its_homography(golden):
+    image, cards, h, dets = golden["grid_oblique"]
+
+    def to_mm(px):  # a calibration handed over as a function, as cardbot.perception keeps it
+        return cv2.perspectiveTransform(np.asarray(px, np.float64).reshape(1, -1, 2), h)[0]
+
+    again = detect(image, to_mm)
+    assert [d.card for d in again] == [d.card for d in dets]
+    for a, b in zip(again, dets):
+        assert np.allclose(a.center_px, b.center_px, atol=0.05)
+        assert np.allclose(a.center_mm, b.center_mm, atol=0.1)

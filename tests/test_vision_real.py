@@ -46,4 +46,4 @@ def test_few_detections_match_no_card(scores):
     assert scores["unmatched_detections"] <= 0.3 * scores["detections"]
 
 
-READ_AT_LEAST = 0.45
+READ_AT_LEAST = 0.6

@@ -49,7 +49,7 @@ class LangUNetConfig:
     #                         uses the soft-argmax, it is differentiable)
     tta_mirror: bool = False  # at inference, average the log heat maps over the scene mirrored in
     #                           x, y and both (direction words swapped by the swap_x/swap_y tables)
-    gated_anchor: int = 0  # K extra channels U2 * g_k, g = Linear([e_3; e_4]) (0 = the paper): the
+    gated_anchor: int = 16  # K extra channels U2 * g_k, g = Linear([e_3; e_4; ...]) (0 = the paper): the
     #                        anchor map weighted by the relation, so a convolution can shift it
     #                        "one pitch left" directly instead of learning that gating itself
     relation_source: str = "embeddings"  # heads 3, 4 sum token "embeddings" (paper) or BiLSTM
@@ -152,7 +152,7 @@ class LangUNet(nn.Module):
         n_rel = (c.heads - 2) * rel_dim  # e_3, e_4 (and any further heads) tiled
         self.unet = UNet(3 + n_offset + n_rel, c)
         n_local = 3 + n_offset  # U1, U2, S (, F, gated U2) skip straight to the head at full resolution
-        self.gate = nn.Linear(2 * rel_dim, c.gated_anchor) if c.gated_anchor else None
+        self.gate = nn.Linear((c.heads - 2) * rel_dim, c.gated_anchor) if c.gated_anchor else None
         self.head_conv = (nn.Conv2d(c.channels + n_local, c.channels, c.kernel, padding=c.kernel // 2)
                           if c.full_res_head else None)
         n_out = 2 + (4 if c.refine == "learned" else 0)
@@ -202,7 +202,7 @@ class LangUNet(nn.Module):
         local = [u1, u2, s] + ([f] if c.offset_channels else [])
         rel = (heads if c.relation_source == "embeddings" else context)[:, 2:]  # (B, heads-2, D or 2h)
         if self.gate is not None:
-            g = self.gate(rel[:, :2].reshape(b, -1))  # (B, K) from e_3, e_4
+            g = self.gate(rel.reshape(b, -1))  # (B, K) from e_3, e_4 (and any further heads)
             local.append(u2 * g[:, :, None, None])  # (B, K, H, W)
         rel = rel.reshape(b, -1, 1, 1).expand(-1, -1, h, w)  # (B, (heads-2)*D, H, W)
         up = self.unet(torch.cat(local + [rel], 1))  # (B, C, H, W)

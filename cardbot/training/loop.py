@@ -29,7 +29,7 @@ from .encode import EncodedSet, encode
 
 @dataclass(frozen=True)
 class TrainConfig:
-    epochs: int = 24
+    epochs: int = 20
     batch_size: int = 32  # per process
     lr: float = 1e-3  # the paper's
     weight_decay: float = 1e-9  # the paper's

@@ -17,12 +17,13 @@ import cv2
 import numpy as np
 
 from ..cards import UNKNOWN
-from ..errors import BadInput
+from ..errors import BadInput, CardbotError
 from .errors import check_bgr_image
 from .identify import CORNERS, Identifier, corner_crops, load_identifier, pool_reading
 from .localise import CardQuad, find_card_quads
 
 CARD_SIZE_MM = (63.0, 88.0)
+SURE = 0.97  # a first corner read at least this confidently needs no second corner
 
 
 @dataclass(frozen=True, eq=False)
@@ -48,10 +49,30 @@ class Detection:
         return obj
 
 
-def check_homography(image_to_table: object) -> np.ndarray | None:
-    """The image->table homography as a float (3, 3) array, or raise BadInput saying why."""
+def check_homography(image_to_table: object, image_shape: tuple | None = None) -> np.ndarray | None:
+    """The image->table map as a float (3, 3) homography, or raise BadInput saying why.
+
+    Either a 3x3 array, or a callable mapping (N, 2) image px to (N, 2) table mm (for example
+    a lens-aware calibration); a callable is sampled on a grid over the frame and fitted with
+    the best homography, which the card-size checks use.
+    """
     if image_to_table is None:
         return None
+    if callable(image_to_table):
+        if image_shape is None:
+            raise BadInput("a callable image_to_table needs the frame size to be sampled")
+        h_img, w_img = image_shape[:2]
+        gu, gv = np.meshgrid(np.linspace(0, w_img - 1, 7), np.linspace(0, h_img - 1, 5))
+        px = np.stack([gu.ravel(), gv.ravel()], axis=1)  # (35, 2)
+        try:
+            mm = np.asarray(image_to_table(px), dtype=np.float64).reshape(-1, 2)
+        except (ValueError, TypeError, ArithmeticError, CardbotError) as e:
+            raise BadInput(f"image_to_table could not map image points to the table ({e}); "
+                           "check the calibration") from None
+        h, _ = cv2.findHomography(px, mm, 0)
+        if h is None:
+            raise BadInput("image_to_table maps the frame onto no plane; check the calibration")
+        image_to_table = h
     h = np.asarray(image_to_table, dtype=np.float64)
     if h.shape != (3, 3) or not np.all(np.isfinite(h)) or abs(np.linalg.det(h)) < 1e-12:
         raise BadInput(f"image_to_table must be a finite, invertible 3x3 homography (got shape {h.shape}); "
@@ -123,21 +144,38 @@ def _occluded(quads: list[CardQuad]) -> list[bool]:
     return out
 
 
-def detect(image_bgr: np.ndarray, image_to_table: np.ndarray | None = None, *,
+def detect(image_bgr: np.ndarray, image_to_table=None, *,
            identifier: Identifier | None = None, min_confidence: float = 0.6,
            card_size_mm: tuple[float, float] = CARD_SIZE_MM) -> list[Detection]:
-    """Find and read every card in a BGR frame, sorted top-to-bottom then left-to-right."""
+    """Find and read every card in a BGR frame, sorted top-to-bottom then left-to-right.
+
+    image_to_table: None, a 3x3 image px -> table mm homography, or a callable mapping (N, 2)
+    px to (N, 2) mm; with it, the known card size helps to find cards and center_mm is set
+    (through the callable itself when one is given, so lens distortion is respected).
+    """
     image = check_bgr_image(image_bgr)
-    h_img_to_table = check_homography(image_to_table)
+    h_img_to_table = check_homography(image_to_table, image.shape)
+    to_mm = image_to_table if callable(image_to_table) else None
     ident = identifier if identifier is not None else load_identifier()
     quads = find_card_quads(image, h_img_to_table, card_size_mm)
     occluded = _occluded(quads)
     uprights = [upright_corners(q.corners_px, h_img_to_table) for q in quads]
 
-    # two index corners per card (all four when part of it is hidden), one network call
-    which = [CORNERS if occ else CORNERS[:2] for occ in occluded]
+    # the top-left index first (all four corners when part of the card is hidden); the
+    # opposite corner only where that first reading is not already sure (saves half the
+    # network's work on a clear table)
+    which = [CORNERS if occ else CORNERS[:1] for occ in occluded]
     crops = [corner_crops(image, c, card_size_mm, w) for c, w in zip(uprights, which)]
     readings = _read(ident, crops, min_confidence)
+    unsure = [i for i, r in enumerate(readings) if len(which[i]) == 1 and r.confidence < SURE]
+    if unsure:
+        more = [corner_crops(image, uprights[i], card_size_mm, CORNERS[1:2]) for i in unsure]
+        for i, extra in zip(unsure, more):
+            crops[i] = np.concatenate([crops[i], extra])
+            which[i] = CORNERS[:2]
+        again = _read(ident, [crops[i] for i in unsure], min_confidence)
+        for i, r in zip(unsure, again):
+            readings[i] = r
     # an almost square outline (a stretched photo, a steep view) may have its long side
     # wrong: where no index was seen, read the card turned by 90 degrees too
     retry = [i for i, r in enumerate(readings) if r.index_seen < 0.5]
@@ -155,7 +193,8 @@ def detect(image_bgr: np.ndarray, image_to_table: np.ndarray | None = None, *,
         centre = diagonal_centre(corners)
         centre_mm = None
         if h_img_to_table is not None:
-            c = _apply(h_img_to_table, centre[None])[0]
+            c = (np.asarray(to_mm(centre[None]), np.float64).reshape(2) if to_mm is not None
+                 else _apply(h_img_to_table, centre[None])[0])
             centre_mm = (float(c[0]), float(c[1]))
         corners.setflags(write=False)
         dets.append(Detection(reading.card, corners, (float(centre[0]), float(centre[1])),

@@ -61,9 +61,7 @@ def corner_crops(image_bgr: np.ndarray, corners_px: np.ndarray, size_mm: tuple[f
     size = (round(CROP_W_MM * CROP_PX_PER_MM), round(CROP_H_MM * CROP_PX_PER_MM))
     out = []
     for name in which:
-        m = h_img @ maps[name]  # crop px -> image px
-        # the crop is smaller than the card's footprint in most frames: area-average by
-        # pre-blurring only when the frame is much finer than the crop
+        m = h_img @ maps[name]  # crop px -> image px (bilinear: frames rarely exceed 2 px/mm)
         out.append(cv2.warpPerspective(image_bgr, m, size, flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
                                        borderMode=cv2.BORDER_REPLICATE))
     return np.stack(out)

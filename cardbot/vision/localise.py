@@ -11,12 +11,17 @@ edge points sampled across each side.
 
 from __future__ import annotations
 
-import itertools
 import math
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
+
+from .quad_fit import (poly_area, quad_from_hull, side_ratio, touches_border, order_clockwise,
+                       refine_quad)
+from .segment import fill_holes, region_masks, white_cast, light_chroma
+
+__all__ = ["CardQuad", "find_card_quads", "order_clockwise", "refine_quad"]
 
 WORK_LONG_SIDE_PX = 640  # segmentation runs on a frame scaled to this long side (speed)
 MIN_AREA_FRAC = 0.0015  # a card covers at least this fraction of the frame
@@ -38,278 +43,11 @@ class CardQuad:
     # "partial" (extended under an occluder), "hole" (a court picture or a shadow-ringed card)
 
 
-CHROMA_WEIGHT = 1.2  # how much colourfulness (max - min channel) counts against whiteness
-MAX_CAST = 30.0  # the most colour cast (max - min channel) that a light gives a white card
-
-
-def light_chroma(bgr: np.ndarray) -> np.ndarray:
-    """(h, w, 2) uint8: lightness (grey level) and chroma (max - min of B, G, R) per pixel.
-
-    A cheap stand-in for Lab (OpenCV's 8-bit Lab conversion costs several milliseconds)."""
-    b, g, r = cv2.split(bgr)
-    chroma = cv2.subtract(cv2.max(cv2.max(b, g), r), cv2.min(cv2.min(b, g), r))
-    return np.dstack([cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY), chroma])
-
-
-def _white_cast(lab: np.ndarray) -> float:
-    """Median chroma of the brightest tenth of the frame: the colour cast of its whites."""
-    sub = lab[::4, ::4]  # a sparse sample is plenty for two percentiles
-    bright = sub[:, :, 0] > np.percentile(sub[:, :, 0], 90)
-    cast = float(np.median(sub[:, :, 1][bright])) if np.any(bright) else 0.0
-    return min(cast, MAX_CAST)  # a frame whose brightest parts are coloured has no white to read
-
-
-def _face_mask(lab: np.ndarray) -> tuple:
-    """(mask, strict mask or None), (h, w) uint8 0/255: pixels bright and grey enough to be a
-    card face. The strict mask (plain Otsu) is there when it differs much from the mask: on a
-    pale table it keeps the whiter cards and drops the table."""
-    l_chan = lab[:, :, 0].astype(np.float32)
-    chroma = lab[:, :, 1].astype(np.float32)
-    # Remove the global colour cast (warm light makes white cards yellowish) before the grey test.
-    cast = _white_cast(lab)
-    score = np.clip(l_chan - CHROMA_WEIGHT * np.maximum(chroma - cast, 0), 0, 255).astype(np.uint8)  # (h, w)
-    otsu, _ = cv2.threshold(score, 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
-    high = float(np.percentile(l_chan[::4, ::4], 99))
-    # Otsu alone splits a white table from its cards; cap it relative to the brightest pixels.
-    thr = min(otsu, 0.62 * high)
-    # Uneven light: where the local white (a max filter over about a card) is darker than the
-    # frame's, lower the threshold with it, so cards in a dim corner still count as white.
-    h, w = score.shape
-    tiny = cv2.resize(score, (max(1, w // 8), max(1, h // 8)), interpolation=cv2.INTER_AREA)
-    local = cv2.GaussianBlur(cv2.dilate(tiny, np.ones((7, 7), np.uint8)), (0, 0), 2.0)
-    local = cv2.resize(local, (w, h), interpolation=cv2.INTER_LINEAR).astype(np.float32)
-    thr_map = np.minimum(thr, np.maximum(0.75 * local, 0.35 * thr))
-    strict = ((score > otsu) * 255).astype(np.uint8) if otsu > thr + 25 else None
-    return ((score > thr_map) * 255).astype(np.uint8), strict
-
-
-def _fill_holes(mask: np.ndarray, min_thickness: float = 1.5) -> np.ndarray:
-    """Fill enclosed dark holes (pips, court pictures) thicker than min_thickness px on average
-    (the shadow line or gap between two touching cards is thin and may bend round a corner)."""
-    contours, hier = cv2.findContours(mask, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
-    filled = mask.copy()
-    if hier is None:
-        return filled
-    holes = [c for c, hh in zip(contours, hier[0]) if hh[3] >= 0]
-    keep = [c for c in holes if cv2.contourArea(c) > min_thickness * cv2.arcLength(c, True)]  # 2A/P > 2t
-    cv2.drawContours(filled, keep, -1, 255, thickness=cv2.FILLED)
-    return filled
-
-
-def _region_masks(lab: np.ndarray) -> tuple:
-    """(face mask, [masks of candidate card regions]), (h, w) uint8: the face mask cut along all
-    edges, and the face mask with holes filled cut along edges that are not those of the holes
-    (and the latter again for the strict face mask, when there is one).
-
-    Low Canny thresholds so that a white card's border on a white table shows. The first mask
-    is right for white tables; the second for court cards, whose thin white frame the first
-    breaks into pieces (glyph edges near the border cut it), but it can leak on white tables
-    where a glyph touches a border shadow. Quads from both are pooled and deduplicated.
-    """
-    face, strict = _face_mask(lab)
-    edges = cv2.Canny(cv2.GaussianBlur(lab[:, :, 0], (3, 3), 0), 12, 36, L2gradient=True)
-    out = _cut_masks(face, edges)
-    if strict is not None:
-        out += _cut_masks(strict, edges)[1:]
-    return face, out
-
-
-def _cut_masks(face: np.ndarray, edges: np.ndarray) -> list:
-    kernel = np.ones((3, 3), np.uint8)
-    plain = face & ~cv2.dilate(_bridge_seams(edges, face), kernel)
-    # court cards: every hole filled (glyphs too), cut along the edges away from the holes,
-    # and small breaks closed, so the frame line and the glyphs near the border cannot cut the
-    # thin white margin apart (touching cards this merges are split again by size or shape)
-    filled = _fill_holes(face, 0.0)
-    holes = cv2.dilate(filled & ~face, kernel)
-    court = filled & ~cv2.dilate(_bridge_seams(edges & ~holes, filled), kernel)
-    court = _fill_holes(cv2.morphologyEx(court, cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8)), 0.0)
-    return [cv2.morphologyEx(m, cv2.MORPH_OPEN, kernel) for m in (plain, court)]
-
-
-def _bridge_seams(edges: np.ndarray, face: np.ndarray) -> np.ndarray:
-    """Edges plus straight segments drawn through dashed ones inside the face mask.
-
-    Where two cards touch or one lies on another, the border between them is often only a
-    faint, broken line; a probabilistic Hough transform joins its pieces so the cut is closed.
-    """
-    inner = edges & cv2.erode(face, np.ones((3, 3), np.uint8))
-    h, w = edges.shape
-    min_len = max(12, int(0.03 * max(h, w)))
-    segs = cv2.HoughLinesP(inner, 1, np.pi / 180, threshold=12, minLineLength=min_len, maxLineGap=8)
-    if segs is None:
-        return edges
-    out = edges.copy()
-    for x1, y1, x2, y2 in segs.reshape(-1, 4):
-        cv2.line(out, (int(x1), int(y1)), (int(x2), int(y2)), 255, 1)
-    return out
-
-
-def _cross(a, b) -> tuple:
-    """Cross product of two 3-vectors (plain floats: np.cross is slow for single vectors)."""
-    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
-
-
-def _line_through(p, q) -> tuple:
-    """Homogeneous line (a, b, c) through two points."""
-    return _cross((float(p[0]), float(p[1]), 1.0), (float(q[0]), float(q[1]), 1.0))
-
-
-def _intersect(l1, l2) -> np.ndarray | None:
-    x = _cross(l1, l2)
-    if abs(x[2]) < 1e-9:
-        return None
-    return np.array([x[0] / x[2], x[1] / x[2]])
-
-
-def _poly_area(pts: np.ndarray) -> float:
-    return float(abs(cv2.contourArea(pts.astype(np.float32))))
-
-
-def _quad_from_hull(hull: np.ndarray) -> np.ndarray | None:
-    """The smallest convex quad whose four sides lie on hull edges and which contains the hull."""
-    perim = cv2.arcLength(hull, True)
-    poly = cv2.approxPolyDP(hull, 0.02 * perim, True).reshape(-1, 2).astype(np.float64)
-    if len(poly) < 4:
-        return None
-    if len(poly) == 4:
-        return poly
-    if len(poly) > 8:  # keep the eight longest edges' polygon manageable
-        poly = cv2.approxPolyDP(hull, 0.04 * perim, True).reshape(-1, 2).astype(np.float64)
-        if len(poly) == 4:
-            return poly
-        if len(poly) < 4 or len(poly) > 8:
-            return None
-    n = len(poly)
-    lines = [_line_through(poly[i], poly[(i + 1) % n]) for i in range(n)]
-    hull_pts = hull.reshape(-1, 2).astype(np.float64)
-    hull_area = _poly_area(hull_pts)
-    centre = hull_pts.mean(axis=0)
-    # every line as a unit normal pointing into the hull: signed distance >= 0 inside
-    unit = []
-    for a, b, c in lines:
-        norm = math.hypot(a, b) or 1.0
-        sign = 1.0 if a * centre[0] + b * centre[1] + c >= 0 else -1.0
-        unit.append(np.array([a, b, c]) * (sign / norm))
-    dists = np.array([hull_pts @ u[:2] + u[2] for u in unit])  # (n, P) hull points vs lines
-    tol = 0.025 * perim  # hull points may bulge past the approximated polygon by its epsilon
-    ok_line = dists.min(axis=1) > -tol  # a side must have the whole hull on its inner side
-    best, best_area = None, np.inf
-    for combo in itertools.combinations([i for i in range(n) if ok_line[i]], 4):
-        corners = []
-        for a, b in zip(combo, combo[1:] + combo[:1]):
-            p = _intersect(lines[a], lines[b])
-            if p is None:
-                break
-            corners.append(p)
-        if len(corners) != 4:
-            continue
-        quad = np.array(corners)
-        if not cv2.isContourConvex(quad.astype(np.float32)):
-            continue
-        area = _poly_area(quad)
-        if area < best_area and area <= 3.0 * hull_area:
-            best, best_area = quad, area
-    return best
-
-
-def order_clockwise(quad: np.ndarray) -> np.ndarray:
-    """(4, 2) corners sorted clockwise in the image (v down), starting from any corner."""
-    c = quad.mean(axis=0)
-    ang = np.arctan2(quad[:, 1] - c[1], quad[:, 0] - c[0])
-    return quad[np.argsort(ang)]
-
-
-SIDE_SAMPLES = 14  # edge samples per side
-
-
-def refine_quad(gray: np.ndarray, quad: np.ndarray, search_px: float, outward_px: float = 0.0,
-                skip_sides: tuple = ()) -> tuple:
-    """Move each side onto the strongest nearby edge (sub-pixel) and re-intersect the sides.
-
-    quad is clockwise in the image. A side with too few consistent edge points (a white card on a
-    white table, a side hidden under another card) keeps its coarse line, pushed outward by
-    outward_px (the segmentation region sits that far inside the true edge).
-    Returns (refined (4, 2) corners, fraction of sides that locked onto an edge, the indices of
-    those sides).
-    """
-    quad = np.asarray(quad, dtype=np.float64)
-    p0 = quad  # (4, 2) side i runs from corner i to corner i+1
-    p1 = np.roll(quad, -1, axis=0)
-    length = np.linalg.norm(p1 - p0, axis=1)  # (4,)
-    d = (p1 - p0) / np.maximum(length, 1e-9)[:, None]
-    n = np.stack([-d[:, 1], d[:, 0]], axis=1)  # (4, 2) inward normals (clockwise quad, v down)
-    # the middle half of each side: the corner indices (glyphs near the edge) stay out of it
-    t = np.linspace(0.25, 0.75, SIDE_SAMPLES)  # (m,)
-    s = np.arange(-search_px, search_px + 1e-6, 0.5)  # (k,)
-    pts = p0[:, None, :] + t[None, :, None] * (p1 - p0)[:, None, :]  # (4, m, 2)
-    grid = pts[:, :, None, :] + s[None, None, :, None] * n[:, None, None, :]  # (4, m, k, 2)
-    flat = grid.reshape(-1, grid.shape[2], 2).astype(np.float32)  # (4m, k, 2)
-    prof = cv2.remap(gray, flat[..., 0], flat[..., 1], cv2.INTER_LINEAR,
-                     borderMode=cv2.BORDER_REPLICATE).reshape(4, len(t), len(s)).astype(np.float32)  # (4, m, k)
-    # signed: brighter going inward (a card is lighter than the table or its own shadow just
-    # outside it), so the outer edge of a shadow or a darker neighbour's edge is not taken
-    grad = np.maximum(np.diff(prof, axis=2), 0.0)  # (4, m, k-1)
-    j = np.argmax(grad, axis=2)  # (4, m)
-    g1 = np.take_along_axis(grad, j[..., None], 2)[..., 0]
-    g0 = np.take_along_axis(grad, np.maximum(j - 1, 0)[..., None], 2)[..., 0]
-    g2 = np.take_along_axis(grad, np.minimum(j + 1, grad.shape[2] - 1)[..., None], 2)[..., 0]
-    ok = (g1 > 6.0) & (j > 0) & (j < grad.shape[2] - 1)  # (4, m)
-    den = g0 - 2 * g1 + g2
-    sub = np.where(np.abs(den) > 1e-6, 0.5 * (g0 - g2) / np.where(np.abs(den) > 1e-6, den, 1.0), 0.0)
-    offset = s[0] + 0.5 * (j + 0.5 + np.clip(sub, -0.5, 0.5))  # (4, m) a diff sits between samples
-    edge_pts = pts + offset[..., None] * n[:, None, :]  # (4, m, 2)
-    lines, locked, sides_locked = [], 0, []
-    for i in range(4):
-        coarse = _line_through(p0[i] - outward_px * n[i], p1[i] - outward_px * n[i])
-        if i in skip_sides or length[i] < 8 or ok[i].sum() < 0.5 * len(t):
-            lines.append(coarse)
-            continue
-        line, inliers = _robust_line(edge_pts[i][ok[i]])
-        if inliers < 0.4 * len(t):
-            lines.append(coarse)
-            continue
-        locked += 1
-        sides_locked.append(i)
-        lines.append(line)
-    corners = []
-    for i in range(4):
-        p = _intersect(lines[i - 1], lines[i])
-        corners.append(quad[i] if p is None else p)
-    out = np.array(corners)
-    if np.max(np.linalg.norm(out - quad, axis=1)) > 3 * search_px + 2:
-        return quad, 0.0, ()
-    return out, locked / 4, tuple(sides_locked)
-
-
-def _robust_line(pts: np.ndarray) -> tuple:
-    """(homogeneous line, number of inliers) fitted to points, refitting without far points."""
-    for _ in range(2):
-        vx, vy, x0, y0 = cv2.fitLine(pts.astype(np.float32), cv2.DIST_HUBER, 0, 0.01, 0.01).ravel()
-        dist = np.abs((pts - [x0, y0]) @ np.array([-vy, vx]))
-        keep = dist < 0.75
-        if keep.sum() < 5 or keep.all():
-            break
-        pts = pts[keep]
-    return np.array([-vy, vx, vy * x0 - vx * y0], dtype=np.float64), int(keep.sum())
-
-
-def _touches_border(quad: np.ndarray, w: int, h: int, margin: float) -> bool:
-    return bool(np.any(quad[:, 0] < margin) or np.any(quad[:, 1] < margin)
-                or np.any(quad[:, 0] > w - 1 - margin) or np.any(quad[:, 1] > h - 1 - margin))
-
-
-def _side_ratio(quad: np.ndarray) -> float:
-    sides = np.linalg.norm(quad - np.roll(quad, -1, axis=0), axis=1)
-    a, b = (sides[0] + sides[2]) / 2, (sides[1] + sides[3]) / 2
-    return float(min(a, b) / max(a, b, 1e-9))
-
-
 def _dedupe(quads: list, merge_near: bool = False) -> list:
     """Keep the best of quads that describe the same card (or a fragment inside another)."""
     if not quads:
         return []
-    areas = np.array([_poly_area(q.corners_px) for q in quads])
+    areas = np.array([poly_area(q.corners_px) for q in quads])
     whole = areas[[q.fill >= GOOD_FILL for q in quads]]
     if len(whole):  # a partly filled quad much bigger than a whole card is several cards merged
         limit = 1.6 * float(np.median(whole))
@@ -353,8 +91,8 @@ def find_card_quads(image_bgr: np.ndarray, h_img_to_table: np.ndarray | None = N
         if scale < 1 else image_bgr
     sh, sw = small.shape[:2]
     lab = light_chroma(small)  # (sh, sw, 2)
-    face, masks = _region_masks(lab)
-    ctx = _Context(scale, (sw, sh), (w, h), face, small, lab, _white_cast(lab), h_img_to_table, card_size_mm)
+    face, masks = region_masks(lab)
+    ctx = _Context(scale, (sw, sh), (w, h), face, small, lab, white_cast(lab), h_img_to_table, card_size_mm)
     coarse: list[CardQuad] = []
     for mask in masks:
         # CCOMP: cards inside a white table's region are holes of it, so take every outer boundary
@@ -374,7 +112,7 @@ def find_card_quads(image_bgr: np.ndarray, h_img_to_table: np.ndarray | None = N
     refined: list[CardQuad] = []
     for q in sorted(coarse, key=lambda c: -c.fill):
         # a place already explained by a sharply outlined card needs no second guess
-        if any(r.edge_support >= 0.75 and _same_place(q, r) for r in refined):
+        if any(r.edge_support >= 1.0 and _same_place(q, r) for r in refined):
             continue
         r = _refine(q, gray, ctx)
         if r is not None and _angles_ok(r.corners_px):
@@ -386,7 +124,7 @@ def find_card_quads(image_bgr: np.ndarray, h_img_to_table: np.ndarray | None = N
 def _same_place(a: CardQuad, b: CardQuad) -> bool:
     """Whether two outlines have nearly the same centre (for their size)."""
     ca, cb = a.corners_px.mean(axis=0), b.corners_px.mean(axis=0)
-    return bool(np.linalg.norm(ca - cb) < 0.3 * math.sqrt(min(_poly_area(a.corners_px), _poly_area(b.corners_px))))
+    return bool(np.linalg.norm(ca - cb) < 0.3 * math.sqrt(min(poly_area(a.corners_px), poly_area(b.corners_px))))
 
 
 def _angles_ok(quad: np.ndarray, lo: float = 40.0, hi: float = 140.0) -> bool:
@@ -403,11 +141,11 @@ def _angles_ok(quad: np.ndarray, lo: float = 40.0, hi: float = 140.0) -> bool:
 def _similar_sizes(quads: list[CardQuad]) -> list[CardQuad]:
     """Uncalibrated frames: the cards on one table look about the same size, so drop outlines
     far smaller than the clean whole ones (fragments, pips, patches of pattern)."""
-    whole = [_poly_area(q.corners_px) for q in quads if q.fill >= GOOD_FILL and not q.cut]
+    whole = [poly_area(q.corners_px) for q in quads if q.fill >= GOOD_FILL and not q.cut]
     if len(whole) < 2:
         return quads
     ref = float(np.median(whole))
-    return [q for q in quads if _poly_area(q.corners_px) >= (0.2 if q.cut else 0.3) * ref]
+    return [q for q in quads if poly_area(q.corners_px) >= (0.2 if q.cut else 0.3) * ref]
 
 
 @dataclass(frozen=True)
@@ -436,17 +174,17 @@ def _court_candidates(ctx: _Context) -> list[CardQuad]:
     and aligned with it), or, on a pale table, the card itself ringed by its shadow. There the
     card's thin white margin is often cut apart by its glyphs' edges, but the hole stands out;
     the card is the known-size rectangle centred on it (refined onto the edges afterwards)."""
-    from .size_prior import _rect_corners, _to_image, _to_table
+    from .size_prior import rect_corners, to_image, to_table
 
     wmm, hmm = ctx.card_size_mm
-    holes = _fill_holes(ctx.face, 0.0) & ~ctx.face
+    holes = fill_holes(ctx.face, 0.0) & ~ctx.face
     contours, _ = cv2.findContours(holes, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
     h_inv = np.linalg.inv(ctx.h_img_to_table)
     out = []
     for c in contours:
         if cv2.contourArea(c) < 0.3 * MIN_AREA_FRAC * ctx.work_size[0] * ctx.work_size[1]:
             continue
-        pts = _to_table(ctx.h_img_to_table, c.reshape(-1, 2).astype(np.float64) / ctx.scale)
+        pts = to_table(ctx.h_img_to_table, c.reshape(-1, 2).astype(np.float64) / ctx.scale)
         (cx, cy), (ru, rv), theta = cv2.minAreaRect(pts.astype(np.float32))
         short, long_ = sorted((ru, rv))
         if not (0.4 * wmm <= short <= 1.2 * wmm and 0.4 * hmm <= long_ <= 1.2 * hmm):
@@ -461,8 +199,8 @@ def _court_candidates(ctx: _Context) -> list[CardQuad]:
             t = np.deg2rad(ang)
             axis_u, axis_v = np.array([np.cos(t), np.sin(t)]), np.array([-np.sin(t), np.cos(t)])
             for half_u, half_v in ((wmm / 2, hmm / 2), (hmm / 2, wmm / 2)):
-                quad = _to_image(h_inv, _rect_corners((cx, cy), axis_u, axis_v, half_u, half_v))
-                out.append(CardQuad(order_clockwise(quad), 0.94, _touches_border(
+                quad = to_image(h_inv, rect_corners((cx, cy), axis_u, axis_v, half_u, half_v))
+                out.append(CardQuad(order_clockwise(quad), 0.94, touches_border(
                     quad, ctx.full_size[0], ctx.full_size[1], 1.0), 0.0, "hole"))
     return out
 
@@ -542,7 +280,7 @@ def _sized_candidates(cnt: np.ndarray, ctx: _Context) -> list[CardQuad]:
     corners = _corner_candidates(contour_px, ctx, cut)
     if sized.kind == "partial":
         q = order_clockwise(sized.quads_px[0])
-        visible = cv2.contourArea(contour_px.astype(np.float32)) / max(_poly_area(q), 1e-9)
+        visible = cv2.contourArea(contour_px.astype(np.float32)) / max(poly_area(q), 1e-9)
         return [CardQuad(q, float(min(visible, 0.9)), cut, 0.0, "partial")] + corners
     # an irregular region (cards overlapping at odd angles): try watershed pieces by size,
     # and cards rebuilt from the square corners of the region
@@ -563,10 +301,10 @@ def _corner_candidates(contour_px: np.ndarray, ctx: _Context, cut: bool) -> list
     """Card rectangles built on the square corners of an irregular region (a card partly
     under others usually still shows a corner): for each corner of about 90 deg on the table
     with two long enough sides, the known-size card lying either way along them."""
-    from .size_prior import _to_image, _to_table
+    from .size_prior import to_image, to_table
 
     wmm, hmm = ctx.card_size_mm
-    pts = _to_table(ctx.h_img_to_table, contour_px)
+    pts = to_table(ctx.h_img_to_table, contour_px)
     poly = cv2.approxPolyDP(pts.astype(np.float32).reshape(-1, 1, 2), 2.5, True).reshape(-1, 2).astype(np.float64)
     n = len(poly)
     if n < 3 or n > 16:
@@ -591,7 +329,7 @@ def _corner_candidates(contour_px: np.ndarray, ctx: _Context, cut: bool) -> list
             if la > da * 1.1 or lb > db * 1.1:
                 continue
             rect = np.array([here, here + ub * db, here + ub * db + ua * da, here + ua * da])
-            quad = order_clockwise(_to_image(h_inv, rect))
+            quad = order_clockwise(to_image(h_inv, rect))
             fill = _coverage(quad, contour_px)
             if fill >= 0.45:
                 out.append(CardQuad(quad, float(min(fill, 0.9)), cut, 0.0, "partial"))
@@ -618,13 +356,13 @@ def _region_cut(cnt: np.ndarray, ctx: _Context) -> bool:
 
 def _coarse_quad(cnt: np.ndarray, ctx: _Context) -> CardQuad | None:
     """The hull quad of a region (full-res px) with its fill, or None if it is no card shape."""
-    quad = _quad_from_hull(cv2.convexHull(cnt))
+    quad = quad_from_hull(cv2.convexHull(cnt))
     if quad is None:
         return None
     # the region lost about 1.5 working px to the dilated edges all round: allow for it
-    qarea = _poly_area(quad) - 1.5 * cv2.arcLength(quad.astype(np.float32), True)
+    qarea = poly_area(quad) - 1.5 * cv2.arcLength(quad.astype(np.float32), True)
     fill = min(cv2.contourArea(cnt) / max(qarea, 1e-9), 1.0)
-    if fill < MIN_FILL or _side_ratio(quad) < MIN_SIDE_RATIO:
+    if fill < MIN_FILL or side_ratio(quad) < MIN_SIDE_RATIO:
         return None
     return CardQuad(order_clockwise(quad) / ctx.scale, float(fill), _region_cut(cnt, ctx), 0.0)
 
@@ -634,7 +372,7 @@ def _refine(q: CardQuad, gray: np.ndarray, ctx: _Context) -> CardQuad | None:
     w, h = ctx.full_size
     scale = ctx.scale
     quad = q.corners_px
-    skip = tuple(i for i in range(4) if q.cut and _touches_border(
+    skip = tuple(i for i in range(4) if q.cut and touches_border(
         np.array([quad[i], quad[(i + 1) % 4]]), w, h, 3.0 / scale))
     # the region sits about 2 working px inside the true edge: search past that, then finely
     # a rectangle guessed from a hole sits off by up to its shadow's width: search wider
@@ -642,9 +380,13 @@ def _refine(q: CardQuad, gray: np.ndarray, ctx: _Context) -> CardQuad | None:
     refined, support, locked = refine_quad(gray, quad, search, 0.0 if q.kind == "hole" else 2.0 / scale, skip)
     if support < 1.0 or search > 6.0:  # a second, finer look (the first search was wide)
         refined, support, locked = refine_quad(gray, refined, 2.0, 0.0, skip)
+    if support < 0.75 and q.kind != "hole":  # sides that found no edge: look further out once
+        wide, wide_support, wide_locked = refine_quad(gray, quad, 8.0 / scale + 2.0, 0.0, skip)
+        if wide_support > support:
+            refined, support, locked = refine_quad(gray, wide, 2.0, 0.0, skip)
     if ctx.h_img_to_table is not None and 0.25 < support < 1.0:
         refined = _complete_by_size(refined, locked, ctx)
-    cut = q.cut or _touches_border(refined, w, h, 1.0)
+    cut = q.cut or touches_border(refined, w, h, 1.0)
     out = CardQuad(order_clockwise(refined), q.fill, cut, support, q.kind)
     if ctx.h_img_to_table is not None:
         from .size_prior import table_sides_mm
@@ -659,7 +401,11 @@ def _refine(q: CardQuad, gray: np.ndarray, ctx: _Context) -> CardQuad | None:
     # none (a white card on a white table shows hardly any edge)
     guessed = q.kind in ("grid", "hole")
     need = 0.25 if q.kind == "grid" else (0.5 if guessed or q.kind == "partial" or q.fill < GOOD_FILL else 0.0)
-    if support < need and not cut:
+    # (a card cut by the image edge may show too few sides, but only a real region gets that
+    # benefit: a guessed rectangle at the edge of the frame is as likely table as card)
+    if support < need and not (cut and q.kind == "region"):
+        return None
+    if q.kind == "partial" and q.fill < 0.45:  # too little of it seen to place it
         return None
     if not _margin_is_card(out.corners_px, ctx, support, need_contrast=guessed or q.fill < GOOD_FILL):
         return None
@@ -669,9 +415,9 @@ def _refine(q: CardQuad, gray: np.ndarray, ctx: _Context) -> CardQuad | None:
 def _complete_by_size(quad: np.ndarray, locked: tuple, ctx: _Context) -> np.ndarray:
     """Rebuild the sides that found no edge (hidden, or blurred into a neighbour) from a corner
     where two sides did, using the card's known size on the table."""
-    from .size_prior import _to_image, _to_table
+    from .size_prior import to_image, to_table
 
-    t = _to_table(ctx.h_img_to_table, quad)  # (4, 2) mm; side i runs from corner i to i+1
+    t = to_table(ctx.h_img_to_table, quad)  # (4, 2) mm; side i runs from corner i to i+1
     wmm, hmm = ctx.card_size_mm
     for k in range(4):
         a, b = (k - 1) % 4, k  # the two sides meeting at corner k
@@ -689,7 +435,7 @@ def _complete_by_size(quad: np.ndarray, locked: tuple, ctx: _Context) -> np.ndar
             rect[(k + 1) % 4] = t[k] + ub * pair[0]
             rect[(k - 1) % 4] = t[k] + ua * pair[1]
             rect[(k + 2) % 4] = t[k] + ub * pair[0] + ua * pair[1]
-            return _to_image(np.linalg.inv(ctx.h_img_to_table), rect)
+            return to_image(np.linalg.inv(ctx.h_img_to_table), rect)
     return quad
 
 

@@ -23,11 +23,11 @@ class SizedRegion:
     partial: bool = False  # True when a quad was extended past what is visible
 
 
-def _to_table(h: np.ndarray, pts: np.ndarray) -> np.ndarray:
+def to_table(h: np.ndarray, pts: np.ndarray) -> np.ndarray:
     return cv2.perspectiveTransform(np.asarray(pts, np.float64).reshape(1, -1, 2), h)[0]
 
 
-def _rect_corners(centre, axis_u, axis_v, half_u: float, half_v: float) -> np.ndarray:
+def rect_corners(centre, axis_u, axis_v, half_u: float, half_v: float) -> np.ndarray:
     c = np.asarray(centre, np.float64)
     return np.array([c - half_u * axis_u - half_v * axis_v, c + half_u * axis_u - half_v * axis_v,
                      c + half_u * axis_u + half_v * axis_v, c - half_u * axis_u + half_v * axis_v])
@@ -41,7 +41,7 @@ def classify_region(contour_px: np.ndarray, h_img_to_table: np.ndarray, size_mm:
     decides which side of a partly hidden card continues under its neighbour.
     """
     w_mm, h_mm = size_mm
-    pts = _to_table(h_img_to_table, contour_px.reshape(-1, 2))
+    pts = to_table(h_img_to_table, contour_px.reshape(-1, 2))
     area = abs(cv2.contourArea(pts.astype(np.float32)))
     card_area = w_mm * h_mm
     if area < 0.2 * card_area:
@@ -60,7 +60,7 @@ def classify_region(contour_px: np.ndarray, h_img_to_table: np.ndarray, size_mm:
     err, nu, nv, cw, ch = best
     fu, fv = ru / (nu * cw), rv / (nv * ch)
     if nu == 1 and nv == 1 and abs(fu - 1) <= SIZE_TOL and abs(fv - 1) <= SIZE_TOL:
-        return SizedRegion("card", (_to_image(h_inv, _rect_corners((cx, cy), axis_u, axis_v, ru / 2, rv / 2)),))
+        return SizedRegion("card", (to_image(h_inv, rect_corners((cx, cy), axis_u, axis_v, ru / 2, rv / 2)),))
     if (nu > 1 or nv > 1) and nu * nv <= 8 and abs(fu - 1) <= SIZE_TOL and abs(fv - 1) <= SIZE_TOL:
         region = pts.astype(np.float32).reshape(-1, 1, 2)
         quads = []
@@ -69,7 +69,7 @@ def classify_region(contour_px: np.ndarray, h_img_to_table: np.ndarray, size_mm:
             for j in range(nv):
                 centre = np.array([cx, cy]) + ((i + 0.5) * cu - ru / 2) * axis_u + ((j + 0.5) * cv_ - rv / 2) * axis_v
                 if cv2.pointPolygonTest(region, (float(centre[0]), float(centre[1])), False) >= 0:
-                    quads.append(_to_image(h_inv, _rect_corners(centre, axis_u, axis_v, cu / 2, cv_ / 2)))
+                    quads.append(to_image(h_inv, rect_corners(centre, axis_u, axis_v, cu / 2, cv_ / 2)))
         return SizedRegion("grid", tuple(quads)) if quads else SizedRegion("reject", ())
     # one side of card length, the other short: the card continues under a neighbour
     for (full, part, ax_full, ax_part) in ((ru, rv, axis_u, axis_v), (rv, ru, axis_v, axis_u)):
@@ -79,8 +79,8 @@ def classify_region(contour_px: np.ndarray, h_img_to_table: np.ndarray, size_mm:
                 centre = np.array([cx, cy])
                 sign = _hidden_side(centre, ax_part, part, full, ax_full, h_inv, face_test)
                 new_centre = centre + sign * (missing / 2) * ax_part
-                corners = _rect_corners(new_centre, ax_full, ax_part, nominal_full / 2, nominal_part / 2)
-                return SizedRegion("partial", (_to_image(h_inv, corners),), partial=True)
+                corners = rect_corners(new_centre, ax_full, ax_part, nominal_full / 2, nominal_part / 2)
+                return SizedRegion("partial", (to_image(h_inv, corners),), partial=True)
     return SizedRegion("reject", ())
 
 
@@ -92,17 +92,17 @@ def _hidden_side(centre, ax_part, part, full, ax_full, h_inv, face_test) -> floa
     scores = []
     for sign in (1.0, -1.0):
         probe = centre + sign * (part / 2 + 4.0) * ax_part + offs  # 4 mm outside the edge
-        scores.append(float(np.mean(face_test(_to_image(h_inv, probe)))))
+        scores.append(float(np.mean(face_test(to_image(h_inv, probe)))))
     return 1.0 if scores[0] >= scores[1] else -1.0
 
 
-def _to_image(h_inv: np.ndarray, pts_mm: np.ndarray) -> np.ndarray:
+def to_image(h_inv: np.ndarray, pts_mm: np.ndarray) -> np.ndarray:
     return cv2.perspectiveTransform(np.asarray(pts_mm, np.float64).reshape(1, -1, 2), h_inv)[0]
 
 
 def table_sides_mm(quad_px: np.ndarray, h_img_to_table: np.ndarray) -> tuple[float, float]:
     """(short, long) side of a quad on the table, mm (means of opposite sides)."""
-    t = _to_table(h_img_to_table, quad_px)
+    t = to_table(h_img_to_table, quad_px)
     s = np.linalg.norm(t - np.roll(t, -1, axis=0), axis=1)
     a, b = (s[0] + s[2]) / 2, (s[1] + s[3]) / 2
     return (min(a, b), max(a, b))

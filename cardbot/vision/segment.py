@@ -1,0 +1,118 @@
+"""Card-face masks: which pixels could belong to a card face, cut into regions along edges.
+
+A card face is the brightest, least saturated thing on most tables, but on a white table it is
+no brighter than the table, and touching cards merge into one bright blob. Intensity edges
+(card borders, their shadows) separate both cases, so the face mask is cut along a dilated
+edge map before regions are taken (see localise.py for what is done with them).
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+CHROMA_WEIGHT = 1.2  # how much colourfulness (max - min channel) counts against whiteness
+MAX_CAST = 30.0  # the most colour cast (max - min channel) that a light gives a white card
+
+
+def light_chroma(bgr: np.ndarray) -> np.ndarray:
+    """(h, w, 2) uint8: lightness (grey level) and chroma (max - min of B, G, R) per pixel.
+
+    A cheap stand-in for Lab (OpenCV's 8-bit Lab conversion costs several milliseconds)."""
+    b, g, r = cv2.split(bgr)
+    chroma = cv2.subtract(cv2.max(cv2.max(b, g), r), cv2.min(cv2.min(b, g), r))
+    return np.dstack([cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY), chroma])
+
+
+def white_cast(lab: np.ndarray) -> float:
+    """Median chroma of the brightest tenth of the frame: the colour cast of its whites."""
+    sub = lab[::4, ::4]  # a sparse sample is plenty for two percentiles
+    bright = sub[:, :, 0] > np.percentile(sub[:, :, 0], 90)
+    cast = float(np.median(sub[:, :, 1][bright])) if np.any(bright) else 0.0
+    return min(cast, MAX_CAST)  # a frame whose brightest parts are coloured has no white to read
+
+
+def _face_mask(lab: np.ndarray) -> tuple:
+    """(mask, strict mask or None), (h, w) uint8 0/255: pixels bright and grey enough to be a
+    card face. The strict mask (plain Otsu) is there when it differs much from the mask: on a
+    pale table it keeps the whiter cards and drops the table."""
+    l_chan = lab[:, :, 0].astype(np.float32)
+    chroma = lab[:, :, 1].astype(np.float32)
+    # Remove the global colour cast (warm light makes white cards yellowish) before the grey test.
+    cast = white_cast(lab)
+    score = np.clip(l_chan - CHROMA_WEIGHT * np.maximum(chroma - cast, 0), 0, 255).astype(np.uint8)  # (h, w)
+    otsu, _ = cv2.threshold(score, 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
+    high = float(np.percentile(l_chan[::4, ::4], 99))
+    # Otsu alone splits a white table from its cards; cap it relative to the brightest pixels.
+    thr = min(otsu, 0.62 * high)
+    # Uneven light: where the local white (a max filter over about a card) is darker than the
+    # frame's, lower the threshold with it, so cards in a dim corner still count as white.
+    h, w = score.shape
+    tiny = cv2.resize(score, (max(1, w // 8), max(1, h // 8)), interpolation=cv2.INTER_AREA)
+    local = cv2.GaussianBlur(cv2.dilate(tiny, np.ones((7, 7), np.uint8)), (0, 0), 2.0)
+    local = cv2.resize(local, (w, h), interpolation=cv2.INTER_LINEAR).astype(np.float32)
+    thr_map = np.minimum(thr, np.maximum(0.75 * local, 0.35 * thr))
+    strict = ((score > otsu) * 255).astype(np.uint8) if otsu > thr + 25 else None
+    return ((score > thr_map) * 255).astype(np.uint8), strict
+
+
+def fill_holes(mask: np.ndarray, min_thickness: float = 1.5) -> np.ndarray:
+    """Fill enclosed dark holes (pips, court pictures) thicker than min_thickness px on average
+    (the shadow line or gap between two touching cards is thin and may bend round a corner)."""
+    contours, hier = cv2.findContours(mask, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
+    filled = mask.copy()
+    if hier is None:
+        return filled
+    holes = [c for c, hh in zip(contours, hier[0]) if hh[3] >= 0]
+    keep = [c for c in holes if cv2.contourArea(c) > min_thickness * cv2.arcLength(c, True)]  # 2A/P > 2t
+    cv2.drawContours(filled, keep, -1, 255, thickness=cv2.FILLED)
+    return filled
+
+
+def region_masks(lab: np.ndarray) -> tuple:
+    """(face mask, [masks of candidate card regions]), (h, w) uint8: the face mask cut along all
+    edges, and the face mask with holes filled cut along edges that are not those of the holes
+    (and the latter again for the strict face mask, when there is one).
+
+    Low Canny thresholds so that a white card's border on a white table shows. The first mask
+    is right for white tables; the second for court cards, whose thin white frame the first
+    breaks into pieces (glyph edges near the border cut it), but it can leak on white tables
+    where a glyph touches a border shadow. Quads from both are pooled and deduplicated.
+    """
+    face, strict = _face_mask(lab)
+    edges = cv2.Canny(cv2.GaussianBlur(lab[:, :, 0], (3, 3), 0), 12, 36, L2gradient=True)
+    out = _cut_masks(face, edges)
+    if strict is not None:
+        out += _cut_masks(strict, edges)[1:]
+    return face, out
+
+
+def _cut_masks(face: np.ndarray, edges: np.ndarray) -> list:
+    kernel = np.ones((3, 3), np.uint8)
+    plain = face & ~cv2.dilate(_bridge_seams(edges, face), kernel)
+    # court cards: every hole filled (glyphs too), cut along the edges away from the holes,
+    # and small breaks closed, so the frame line and the glyphs near the border cannot cut the
+    # thin white margin apart (touching cards this merges are split again by size or shape)
+    filled = fill_holes(face, 0.0)
+    holes = cv2.dilate(filled & ~face, kernel)
+    court = filled & ~cv2.dilate(_bridge_seams(edges & ~holes, filled), kernel)
+    court = fill_holes(cv2.morphologyEx(court, cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8)), 0.0)
+    return [cv2.morphologyEx(m, cv2.MORPH_OPEN, kernel) for m in (plain, court)]
+
+
+def _bridge_seams(edges: np.ndarray, face: np.ndarray) -> np.ndarray:
+    """Edges plus straight segments drawn through dashed ones inside the face mask.
+
+    Where two cards touch or one lies on another, the border between them is often only a
+    faint, broken line; a probabilistic Hough transform joins its pieces so the cut is closed.
+    """
+    inner = edges & cv2.erode(face, np.ones((3, 3), np.uint8))
+    h, w = edges.shape
+    min_len = max(12, int(0.03 * max(h, w)))
+    segs = cv2.HoughLinesP(inner, 1, np.pi / 180, threshold=12, minLineLength=min_len, maxLineGap=8)
+    if segs is None:
+        return edges
+    out = edges.copy()
+    for x1, y1, x2, y2 in segs.reshape(-1, 4):
+        cv2.line(out, (int(x1), int(y1)), (int(x2), int(y2)), 255, 1)
+    return out
