@@ -1,6 +1,6 @@
 """Speed of the virtual tabletop: 1280x720 frames with 10 cards (warm caches and cold scenes).
 
-Run: /work/venv/bin/python benchmarks/bench_tabletop.py [--threads N] [--frames N]
+Run: python benchmarks/bench_tabletop.py [--threads N] [--frames N]
 Prints wall and CPU milliseconds per frame for: the same scene re-rendered (closed loop: the
 table cache hits), fresh scenes on one camera (benchmarks: the table is new each time), and
 fresh scenes on fresh random cameras.

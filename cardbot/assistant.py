@@ -243,11 +243,8 @@ class Assistant:
         """Detections with centre_mm measured through the calibration in use."""
         from .vision.detector import detect
 
-        dets = detect(frame.image_bgr)
-        if not dets:
-            return ()
-        centers_mm = self.calibration.px_to_table(np.array([d.center_px for d in dets]))  # (N, 2)
-        return tuple(dataclasses.replace(d, center_mm=(float(x), float(y))) for d, (x, y) in zip(dets, centers_mm))
+        # The calibration lets the detector use the known card size; it also fills centre_mm.
+        return tuple(detect(frame.image_bgr, self.calibration.px_to_table))
 
     def read(self, instruction: str) -> Reading:
         from .language import tokenize

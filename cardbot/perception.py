@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
 from typing import Callable, Optional
 
@@ -32,14 +31,8 @@ class Perception:
         return cls(cal.px_to_table if cal is not None else None, note)
 
     def detect(self, frame: Frame) -> list:
+        """The cards in the frame; with a calibration the detector also uses the known card size,
+        and each card gets its centre in table mm (lens distortion undone by the calibration)."""
         from .vision.detector import detect
 
-        detections = detect(frame.image_bgr)
-        if self.image_to_table is None or not detections:
-            return detections
-        centers_px = np.array([d.center_px for d in detections], dtype=np.float64)  # (N, 2)
-        centers_mm = self.image_to_table(centers_px)  # (N, 2)
-        return [
-            dataclasses.replace(d, center_mm=(float(x), float(y)))
-            for d, (x, y) in zip(detections, centers_mm)
-        ]
+        return detect(frame.image_bgr, self.image_to_table)

@@ -23,15 +23,14 @@ ROOT = Path(__file__).resolve().parent.parent
 def _weights() -> Path | None:
     """The weights the scenarios below were chosen with (CARDBOT_TEST_WEIGHTS overrides): the
     model decides, so a scenario that plans with one model may be refused by another."""
-    for candidate in (os.environ.get("CARDBOT_TEST_WEIGHTS", ""), "/work/runs/I/model.pt",
-                      str(default_weights_path())):
+    for candidate in (os.environ.get("CARDBOT_TEST_WEIGHTS", ""), str(default_weights_path())):
         if candidate and Path(candidate).is_file():
             return Path(candidate)
     return None
 
 
 WEIGHTS = _weights()
-needs_weights = pytest.mark.skipif(WEIGHTS is None, reason="no trained Lang-UNet weights (weights/ or /work/runs)")
+needs_weights = pytest.mark.skipif(WEIGHTS is None, reason="no trained Lang-UNet weights in weights/")
 SEEDS = (8, 1, 3, 4, 2, 5)
 MOVES = ("a little to the right", "a little to the left", "up a bit", "down a bit", "to the center")
 RELATIONS = ("to the left of", "to the right of", "above", "below")
