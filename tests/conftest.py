@@ -22,3 +22,23 @@ def shared_dir() -> Path:
     if not SHARED.exists():
         pytest.skip(f"shared data folder {SHARED} is not present")
     return SHARED
+
+
+DEFAULT_WATCHDOG_S = 300  # no test may hang the suite; a module can set a tighter WATCHDOG_S
+
+
+@pytest.fixture(autouse=True)
+def _watchdog(request):
+    """Fail a test that runs past its deadline instead of letting it hang CI (main thread, POSIX)."""
+    import signal
+
+    seconds = int(getattr(request.module, "WATCHDOG_S", DEFAULT_WATCHDOG_S))
+
+    def expired(*_):
+        raise TimeoutError(f"test still running after {seconds} s: something hangs")
+
+    old = signal.signal(signal.SIGALRM, expired)
+    signal.alarm(seconds)
+    yield
+    signal.alarm(0)
+    signal.signal(signal.SIGALRM, old)

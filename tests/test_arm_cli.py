@@ -44,16 +44,7 @@ app()
 """
 
 
-@pytest.fixture(autouse=True)
-def _no_hang():
-    def boom(*_):
-        raise TimeoutError("test still running after 40 s: something hangs")
-
-    old = signal.signal(signal.SIGALRM, boom)
-    signal.alarm(40)
-    yield
-    signal.alarm(0)
-    signal.signal(signal.SIGALRM, old)
+WATCHDOG_S = 40  # a hang fails the test after this long (see conftest.py)
 
 
 def test_move_on_the_simulator_backend():

@@ -3,7 +3,6 @@ a hang, never motion after an error, and the pump off when the arm is let go."""
 
 from __future__ import annotations
 
-import signal
 import time
 
 import pytest
@@ -18,16 +17,7 @@ PTP = frozenset({int(p.Cmd.PTP_CMD)})
 POSE = frozenset({int(p.Cmd.GET_POSE)})
 
 
-@pytest.fixture(autouse=True)
-def _no_hang():
-    def boom(*_):
-        raise TimeoutError("test still running after 30 s: something hangs")
-
-    old = signal.signal(signal.SIGALRM, boom)
-    signal.alarm(30)
-    yield
-    signal.alarm(0)
-    signal.signal(signal.SIGALRM, old)
+WATCHDOG_S = 30  # a hang fails the test after this long (see conftest.py)
 
 
 @pytest.fixture

@@ -3,7 +3,6 @@ against cardbot's dobot backend (shown to pass), both talking to the simulator o
 
 from __future__ import annotations
 
-import signal
 import struct
 import threading
 import time
@@ -19,16 +18,7 @@ from cardbot.sim.dobot_sim import DobotSimulator
 pydobot = pytest.importorskip("pydobot")
 
 
-@pytest.fixture(autouse=True)
-def _no_hang():
-    def boom(*_):
-        raise TimeoutError("test still running after 40 s: something hangs")
-
-    old = signal.signal(signal.SIGALRM, boom)
-    signal.alarm(40)
-    yield
-    signal.alarm(0)
-    signal.signal(signal.SIGALRM, old)
+WATCHDOG_S = 40  # a hang fails the test after this long (see conftest.py)
 
 
 @pytest.fixture

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import signal
 import time
 
 import pytest
@@ -17,16 +16,7 @@ C = p.Cmd
 Q = p.CTRL_RW | p.CTRL_QUEUED
 
 
-@pytest.fixture(autouse=True)
-def _no_hang():
-    def boom(*_):
-        raise TimeoutError("test still running after 30 s: something hangs")
-
-    old = signal.signal(signal.SIGALRM, boom)
-    signal.alarm(30)
-    yield
-    signal.alarm(0)
-    signal.signal(signal.SIGALRM, old)
+WATCHDOG_S = 30  # a hang fails the test after this long (see conftest.py)
 
 
 class Client:

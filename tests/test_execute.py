@@ -27,16 +27,7 @@ LIMITS = limits_for(CAL)
 PLAN = plan_pick_place(TableCard("7h", (-60.0, 20.0), 10.0), (60.0, -30.0), CAL, angle_deg=40.0, limits=LIMITS)
 
 
-@pytest.fixture(autouse=True)
-def _no_hang():
-    def boom(*_):
-        raise TimeoutError("test still running after 40 s: something hangs")
-
-    old = signal.signal(signal.SIGALRM, boom)
-    signal.alarm(40)
-    yield
-    signal.alarm(0)
-    signal.signal(signal.SIGALRM, old)
+WATCHDOG_S = 40  # a hang fails the test after this long (see conftest.py)
 
 
 def _moves(commands):

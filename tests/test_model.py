@@ -69,10 +69,10 @@ def test_shapes(flags):
     out = LangUNet(c).eval()(*_inputs(c))
     h, w = c.grid_height, c.grid_width
     assert out.start.shape == out.end.shape == (3, 2)
-    assert out.attention.shape == (3, 4, 7)
+    assert out.attention.shape == (3, c.heads, 7)
     assert out.heat_start.shape == out.heat_end.shape == (3, h, w)
     assert torch.allclose(out.heat_start.sum((1, 2)), torch.ones(3))
-    assert torch.allclose(out.attention.sum(-1), torch.ones(3, 4))
+    assert torch.allclose(out.attention.sum(-1), torch.ones(3, c.heads))
 
 
 def test_attention_is_zero_on_padding_and_padding_changes_nothing():

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import hashlib
 import os
-import signal
 import sqlite3
 import tempfile
 from pathlib import Path
@@ -24,16 +23,7 @@ from test_planner import make_cal
 FUTURE = MIGRATIONS + (("0003_future_note_column", "ALTER TABLE sessions ADD COLUMN note TEXT;"),)
 
 
-@pytest.fixture(autouse=True)
-def _no_hang():
-    def boom(*_):
-        raise TimeoutError("test still running after 30 s: something hangs")
-
-    old = signal.signal(signal.SIGALRM, boom)
-    signal.alarm(30)
-    yield
-    signal.alarm(0)
-    signal.signal(signal.SIGALRM, old)
+WATCHDOG_S = 30  # a hang fails the test after this long (see conftest.py)
 
 
 def _frame(seed=0) -> np.ndarray:

@@ -33,7 +33,7 @@ class LangUNetConfig:
     embed_dim: int = 64  # D, token embedding size
     lstm_hidden: int = 64  # per direction
     lstm_layers: int = 2
-    heads: int = 4  # attention heads: start object, anchor object, two for the relation
+    heads: int = 6  # attention heads: start object, anchor object, the rest for the relation (paper: 4)
     attn_kernel: int = 3  # width of the Conv1d that scores tokens
     channels: int = 32  # U-Net width (the paper: 128; 32 keeps an epoch ~20 s on one CPU core)
     depth: int = 4  # down (and up) steps

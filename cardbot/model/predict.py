@@ -11,7 +11,9 @@ from ..language import tokenize
 from .checkpoint import LoadedModel
 from .grid import SceneObject, rasterise, scene_tensors
 
-HEAD_NAMES = ("start object", "anchor object", "relation 1", "relation 2")
+def head_names(n_heads: int) -> tuple[str, ...]:
+    """What each attention head is for: the object to move, the anchor, then the relation."""
+    return ("start object", "anchor object", *[f"relation {k}" for k in range(1, n_heads - 1)])
 
 
 @dataclass(frozen=True)
