@@ -17,10 +17,10 @@ import numpy as np
 from rich.table import Table
 from rich.text import Text
 
-from .model.predict import HEAD_NAMES
+from .model.predict import head_names
 from .planner import card_name
 
-HEAD_STYLES = ("bold green", "bold magenta", "bold cyan", "bold yellow")  # start card, anchor, relation 1, 2
+HEAD_STYLES = ("bold green", "bold magenta", "bold cyan", "bold yellow", "bold blue", "bold red")  # start, anchor, relations
 
 
 def cards_table(detections: Sequence, pick_index: int | None = None) -> Table:
@@ -49,7 +49,7 @@ def attention_text(tokens: Sequence[str], attention: np.ndarray, unknown: Sequen
         text.append(tok, style=style)
         text.append(" ")
     text.append("\n")
-    for h, name in enumerate(HEAD_NAMES[:att.shape[0]]):
+    for h, name in enumerate(head_names(att.shape[0])):
         top = int(att[h].argmax())
         text.append(f"  {name}", style=HEAD_STYLES[h % len(HEAD_STYLES)])
         text.append(f": '{tokens[top]}' ({att[h, top]:.0%})")

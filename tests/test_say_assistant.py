@@ -72,7 +72,8 @@ def test_stages_in_dry_run(home):
             bot.say("   ")
         r = bot.say("move the 5 up")
         assert r.pick is None or r.pick.card == "5h"
-        assert r.model.heat_start.shape == (13, 13) and r.model.attention.shape[0] == 4
+        assert r.model.heat_start.shape == (13, 13)
+        assert r.model.attention.shape[0] == bot.loaded.model.config.heads
         assert r.result["moved"] is False and any("dry run" in n for n in r.notes)
         with pytest.raises(dataclasses.FrozenInstanceError):
             r.refusal = "x"
