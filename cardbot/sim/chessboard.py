@@ -33,12 +33,14 @@ def _rays(camera: CameraModel) -> np.ndarray:
 
 
 def board_pose(rng: np.random.Generator, camera: CameraModel, board_mm: tuple[float, float],
-               distance_mm: tuple[float, float] = (380.0, 650.0), max_tilt_deg: float = 40.0) -> tuple[np.ndarray, np.ndarray]:
+               distance_mm: tuple[float, float] = (380.0, 650.0), max_tilt_deg: float = 40.0,
+               margins: tuple[float, float] = (0.2, 0.2)) -> tuple[np.ndarray, np.ndarray]:
     """A random hand-held pose: (R (3, 3) board -> camera axes, t (3,) board origin in camera mm),
-    with the board's centre somewhere in the middle two thirds of the view."""
+    with the board's centre at least `margins` (share of width, height) from the image edges."""
     z = float(rng.uniform(*distance_mm))
-    u = rng.uniform(0.2, 0.8) * camera.width_px
-    v = rng.uniform(0.2, 0.8) * camera.height_px
+    mu, mv = (min(m, 0.5) for m in margins)
+    u = rng.uniform(mu, 1.0 - mu) * camera.width_px
+    v = rng.uniform(mv, 1.0 - mv) * camera.height_px
     cx, cy = camera.principal_px
     centre = np.array([(u - cx) / camera.focal_px * z, (v - cy) / camera.focal_px * z, z])
     ax, ay = np.radians(rng.uniform(-max_tilt_deg, max_tilt_deg, 2))
@@ -84,6 +86,11 @@ def chessboard_views(camera: CameraModel, n_views: int = 12, seed: int = 0, patt
     size = ((pattern[0] + 1) * square_mm, (pattern[1] + 1) * square_mm)
     views = []
     for i in range(n_views):
-        rot, t = board_pose(rng, camera, size)
+        # Hold the board so it spans 30-45 % of the image width whatever the lens (a fixed distance
+        # puts it half out of a long lens's view), and keep its centre far enough from the edges.
+        frac = float(rng.uniform(0.30, 0.45))
+        z_mm = camera.focal_px * size[0] / (frac * camera.width_px)
+        half_w, half_h = frac / 2, frac * camera.width_px * size[1] / size[0] / camera.height_px / 2
+        rot, t = board_pose(rng, camera, size, distance_mm=(z_mm, z_mm), margins=(half_w + 0.08, half_h + 0.08))
         views.append(render_chessboard(camera, rot, t, pattern, square_mm, seed=seed * 1000 + i))
     return views
