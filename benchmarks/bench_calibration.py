@@ -81,10 +81,15 @@ def main() -> None:
     ap.add_argument("--placement-mm", type=float, default=0.5)
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results/calibration.md"))
     args = ap.parse_args()
+    from cardbot.errors import CardbotError
+
     rows = []
     for seed in range(args.seeds):
         for lens in (True, False):
-            r = run(seed, args.tilt, args.noise_px, args.placement_mm, lens)
+            try:
+                r = run(seed, args.tilt, args.noise_px, args.placement_mm, lens)
+            except CardbotError as e:  # a walkthrough that gives up is a result too, not a crash
+                r = dict(seed=seed, lens=lens, failed=str(e))
             rows.append(r)
             print(r, flush=True)
     lines = ["# Calibration walkthrough in simulation", "",
@@ -99,12 +104,16 @@ def main() -> None:
              "| seed | tilt deg | k1 | lens | residual RMS mm | true RMS mm | true max mm | redone | table z err mm | walk s |",
              "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
+        if "failed" in r:
+            lines.append(f"| {r['seed']} | | | {'yes' if r['lens'] else 'no'} | failed: {r['failed']} | | | | | |")
+            continue
         lines.append(f"| {r['seed']} | {r['tilt']:.1f} | {r['k1']:+.3f} | {'yes' if r['lens'] else 'no'} | {r['rms']:.3f} | "
                      f"{r['true_rms']:.3f} | {r['true_max']:.3f} | {r['redone']} | {r['table_err']:+.2f} | {r['t_walk']:.1f} |")
     for lens in (True, False):
-        sel = [r["true_rms"] for r in rows if r["lens"] == lens]
+        sel = [r["true_rms"] for r in rows if r["lens"] == lens and "failed" not in r]
+        failed = sum(1 for r in rows if r["lens"] == lens and "failed" in r)
         lines += ["", f"{'With' if lens else 'Without'} lens correction: true RMS mean {np.mean(sel):.3f} mm, "
-                  f"worst {np.max(sel):.3f} mm over {len(sel)} seeds."]
+                  f"worst {np.max(sel):.3f} mm over {len(sel)} seeds; {failed} walkthrough(s) failed."]
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text("\n".join(lines) + "\n", encoding="utf-8")
     print("\n".join(lines[-3:]))

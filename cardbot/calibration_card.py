@@ -20,6 +20,10 @@ PointMap = Callable[[np.ndarray], np.ndarray]  # (N, 2) px -> (N, 2) px
 
 MIN_AREA_FRAC = 0.0008  # a card covers at least this share of the frame
 MAX_AREA_FRAC = 0.25
+SPECK_FRAC = 0.00015  # smaller changed regions are sensor noise
+GROUP_GAP_FRAC = 0.012  # pieces of one card's outline lie closer than this share of the width
+MIN_FILL = 0.15  # of its hull a changed region must cover (a broken white ring covers little)
+LOOSE_SEARCH_PX = 9.0  # edge search either side of a loosely placed rough side
 MIN_BRIGHTER = 6.0  # grey levels (after smoothing) a card must be brighter than the empty table
 
 
@@ -52,39 +56,58 @@ def find_card_centres(image_bgr: np.ndarray, background_bgr: Optional[np.ndarray
     if img.ndim != 3 or img.shape[2] != 3 or img.dtype != np.uint8:
         raise ValueError(f"expected an (H, W, 3) uint8 BGR image, got {img.shape} {img.dtype}")
     h, w = img.shape[:2]
-    if background_bgr is not None:
-        bg = np.asarray(background_bgr)
-        if bg.shape != img.shape:
-            raise ValueError(f"background {bg.shape} and frame {img.shape} differ in size")
-        # A card is brighter than the table it covers; its shadow is darker, so only "brighter" counts.
-        a = cv2.GaussianBlur(cv2.cvtColor(img, cv2.COLOR_BGR2GRAY), (0, 0), 1.5).astype(np.float32)
-        b = cv2.GaussianBlur(cv2.cvtColor(bg, cv2.COLOR_BGR2GRAY), (0, 0), 1.5).astype(np.float32)
-        change = a - b  # (H, W)
-        noise = 1.4826 * float(np.median(np.abs(change)))  # sensor noise, robustly
-        mask = (change > max(MIN_BRIGHTER, 5.0 * noise)).astype(np.uint8)
-    else:
+    grey = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY).astype(np.float32)
+    grey = cv2.GaussianBlur(grey, (0, 0), 1.0)
+    gx = cv2.Sobel(grey, cv2.CV_32F, 1, 0, ksize=3)
+    gy = cv2.Sobel(grey, cv2.CV_32F, 0, 1, ksize=3)
+    edges = (gx, gy, undistort, distort)
+    if background_bgr is None:
         hsv = cv2.cvtColor(cv2.GaussianBlur(img, (0, 0), 1.5), cv2.COLOR_BGR2HSV)
         score = cv2.subtract(hsv[:, :, 2], hsv[:, :, 1])  # bright and unsaturated
         _, mask = cv2.threshold(score, 0, 1, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
+        return _search(mask, edges, loose=False)
+    bg = np.asarray(background_bgr)
+    if bg.shape != img.shape:
+        raise ValueError(f"background {bg.shape} and frame {img.shape} differ in size")
+    a = cv2.GaussianBlur(cv2.cvtColor(img, cv2.COLOR_BGR2GRAY), (0, 0), 1.5).astype(np.float32)
+    b = cv2.GaussianBlur(cv2.cvtColor(bg, cv2.COLOR_BGR2GRAY), (0, 0), 1.5).astype(np.float32)
+    change = a - b  # (H, W)
+    limit = max(MIN_BRIGHTER, 5.0 * 1.4826 * float(np.median(np.abs(change))))  # above sensor noise
+    # A card is brighter than the table it covers and its shadow is darker, so first only
+    # "brighter" counts: the region is the card itself.
+    found = _search((change > limit).astype(np.uint8), edges, loose=False)
+    if found.cards:
+        return found
+    # On a table about as white as the card its margin barely changes; its print and its dark edge
+    # do. Any change then counts; the shadow widens the region a little on one side, so the sides
+    # are searched wider and the edges (not the region) place them.
+    return _search((np.abs(change) > limit).astype(np.uint8), edges, loose=True)
+
+
+def _search(mask: np.ndarray, edges, loose: bool) -> CardSearch:
+    """The card-shaped regions of a change mask, each fitted to the image's edges."""
+    import cv2
+
+    gx, gy, undistort, distort = edges
+    h, w = mask.shape
     # Open removes noise specks; a wide close joins a card's white margin into one ring even where
     # the print inside is darker than the table (a bright table), and the outer contour fills it.
     mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (3, 3)))
     mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (11, 11)))
     contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
-    grey = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY).astype(np.float32)
-    grey = cv2.GaussianBlur(grey, (0, 0), 1.0)
-    gx = cv2.Sobel(grey, cv2.CV_32F, 1, 0, ksize=3)
-    gy = cv2.Sobel(grey, cv2.CV_32F, 0, 1, ksize=3)
     cards, others = [], 0
-    for cnt in contours:
-        area = float(cv2.contourArea(cnt))
-        if area < MIN_AREA_FRAC * w * h:
+    for points, filled_area in _group_pieces(contours, (h, w)):
+        if filled_area < MIN_AREA_FRAC * w * h:
             continue  # specks of noise
-        quad = _rough_quad(cnt)
-        if area > MAX_AREA_FRAC * w * h or quad is None or _touches_border(quad, w, h):
+        rough = _rough_quad(points, filled_area)
+        if filled_area > MAX_AREA_FRAC * w * h or rough is None or _touches_border(rough[0], w, h):
             others += 1
             continue
-        fitted = _refine(quad, gx, gy, undistort)
+        quad, loose_quad = rough
+        wide = loose or loose_quad
+        fitted = _refine(quad, gx, gy, undistort, search_px=LOOSE_SEARCH_PX if wide else 5.0)
+        if fitted is not None and wide:  # search again, narrowly, from the sides just found
+            fitted = _refine(distort(fitted[0]) if distort is not None else fitted[0], gx, gy, undistort)
         if fitted is None:
             others += 1
             continue
@@ -93,38 +116,67 @@ def find_card_centres(image_bgr: np.ndarray, background_bgr: Optional[np.ndarray
         back = distort if distort is not None else (lambda p: p)
         corners_px = back(corners_u)
         centre_px = back(centre_u[None])[0]
-        cards.append(CardCentre((float(centre_px[0]), float(centre_px[1])), corners_px, area, rms))
+        cards.append(CardCentre((float(centre_px[0]), float(centre_px[1])), corners_px, filled_area, rms))
     cards.sort(key=lambda c: -c.area_px)
     return CardSearch(tuple(cards), others)
 
 
-def _rough_quad(cnt: np.ndarray) -> Optional[np.ndarray]:
-    """Four corners (clockwise) of a convex, card-shaped contour, or None when it is not one."""
+def _group_pieces(contours, shape_hw: tuple[int, int]) -> list[tuple[np.ndarray, float]]:
+    """(points, filled area) per group of nearby changed regions. On a table nearly as white as the
+    card only parts of its margin differ from the background, and the white ring can break into
+    pieces; pieces closer than GROUP_GAP_FRAC of the frame width are one object."""
     import cv2
 
-    hull = cv2.convexHull(cnt)
+    h, w = shape_hw
+    pieces = [c for c in contours if cv2.contourArea(c) >= SPECK_FRAC * w * h]
+    if len(pieces) <= 1:
+        return [(c.reshape(-1, 2), float(cv2.contourArea(c))) for c in pieces]
+    filled = np.zeros((h, w), np.uint8)
+    cv2.drawContours(filled, pieces, -1, 1, thickness=cv2.FILLED)
+    gap = max(3, int(round(GROUP_GAP_FRAC * w)))
+    bridged = cv2.dilate(filled, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * gap + 1, 2 * gap + 1)))
+    _, labels = cv2.connectedComponents(bridged)
+    groups: dict[int, list] = {}
+    for c in pieces:
+        u, v = c.reshape(-1, 2)[0]
+        groups.setdefault(int(labels[v, u]), []).append(c)
+    return [(np.concatenate([c.reshape(-1, 2) for c in cs]), float(sum(cv2.contourArea(c) for c in cs)))
+            for cs in groups.values()]
+
+
+def _rough_quad(points: np.ndarray, filled_area: float) -> Optional[tuple[np.ndarray, bool]]:
+    """Four corners (clockwise) of a convex, card-shaped group of outline points and whether they are
+    only loosely placed, or None when it is not card-shaped."""
+    import cv2
+
+    hull = cv2.convexHull(points.reshape(-1, 1, 2).astype(np.int32))
     hull_area = float(cv2.contourArea(hull))
     # On a table nearly as bright as the card only its white margin shows as "brighter": a ring,
     # maybe broken by the print, so its outline can be concave; the hull's shape decides instead.
-    if hull_area <= 0 or cv2.contourArea(cnt) / hull_area < 0.3:
+    if hull_area <= 0 or filled_area / hull_area < MIN_FILL:
         return None  # mostly empty inside its hull: not one object
     perimeter = cv2.arcLength(hull, True)
+    quad = None
     for eps in (0.01, 0.02, 0.03, 0.05, 0.08):
         approx = cv2.approxPolyDP(hull, eps * perimeter, True)
         if len(approx) == 4:
             quad = approx.reshape(4, 2).astype(np.float64)
             break
-    else:
-        return None
-    if cv2.contourArea(quad.astype(np.float32)) / hull_area < 0.85:
-        return None
+    loose = quad is None or cv2.contourArea(quad.astype(np.float32)) / hull_area < 0.85
+    if loose:
+        # A corner lost in a pale table cuts the hull there; the smallest enclosing rectangle still
+        # sits within a few pixels of the card's sides, close enough for a wider edge search.
+        box = cv2.boxPoints(cv2.minAreaRect(hull)).astype(np.float64)
+        if hull_area / max(float(cv2.contourArea(box.astype(np.float32))), 1.0) < 0.75:
+            return None
+        quad = box
     sides = np.linalg.norm(quad - np.roll(quad, -1, axis=0), axis=1)
     short, long = min(sides[0] + sides[2], sides[1] + sides[3]), max(sides[0] + sides[2], sides[1] + sides[3])
     if short / long < 0.4:
         return None  # a pen, not a card
     centre = quad.mean(axis=0)
     angles = np.arctan2(quad[:, 1] - centre[1], quad[:, 0] - centre[0])
-    return quad[np.argsort(angles)]  # clockwise in the image (v down)
+    return quad[np.argsort(angles)], loose  # clockwise in the image (v down)
 
 
 def _touches_border(quad: np.ndarray, w: int, h: int, margin: float = 3.0) -> bool:

@@ -280,7 +280,28 @@ def _table_edge(canvas: np.ndarray, table: TableStyle, cv: _Canvas) -> np.ndarra
 
 def render(scene: Scene, camera: CameraModel, seed: int = 0) -> Rendering:
     """The camera's BGR frame of the scene and every card's ground truth; deterministic for
-    (scene, camera, seed). The seed only picks the sensor noise: everything else is the scene's."""
+    (scene, camera, seed). The seed only picks the sensor noise: everything else is the scene's,
+    so the optics of the last scene are kept and a static table re-reads at the sensor's cost."""
+    global _last_optics
+    cached = _last_optics  # one tuple, read and replaced whole, so threads never see half of it
+    if cached is None or cached[0] != (scene, camera):
+        truth = compute_truth(scene, camera)
+        for t in truth:  # shared by every read of this scene
+            t.corners_mm.setflags(write=False)
+            t.corners_px.setflags(write=False)
+        cached = _last_optics = ((scene, camera), _optics(scene, camera), truth)
+    optics = cached[1]
+    frame = apply_sensor(optics, camera, seed)
+    if frame is optics:
+        frame = frame.copy()  # no sensor effects: never hand out the cached array
+    return Rendering(frame, cached[2], camera)
+
+
+_last_optics: tuple | None = None  # ((scene, camera), read-only optical frame, truth) of the last render
+
+
+def _optics(scene: Scene, camera: CameraModel) -> np.ndarray:
+    """The frame the lens forms on the sensor, before blur, noise and compression."""
     cv = _canvas(camera)
     cw, ch = cv.size
     scale = camera.px_per_mm_at((0.0, 0.0))
@@ -296,7 +317,7 @@ def render(scene: Scene, camera: CameraModel, seed: int = 0) -> Rendering:
     frame = _lighting(canvas, gloss, scene, cv, scale)
     if cv.map1 is not None:
         frame = cv2.remap(frame, cv.map1, cv.map2, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    frame = apply_sensor(frame, camera, seed)
-    return Rendering(frame, compute_truth(scene, camera), camera)
+    frame.setflags(write=False)
+    return frame
 
 
