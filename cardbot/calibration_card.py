@@ -23,6 +23,7 @@ MAX_AREA_FRAC = 0.25
 SPECK_FRAC = 0.00015  # smaller changed regions are sensor noise
 GROUP_GAP_FRAC = 0.012  # pieces of one card's outline lie closer than this share of the width
 MIN_FILL = 0.15  # of its hull a changed region must cover (a broken white ring covers little)
+MAX_EDGE_RMS_PX = 1.0  # a card's sides are straight: fitted edge points scatter ~0.1-0.3 px
 LOOSE_SEARCH_PX = 9.0  # edge search either side of a loosely placed rough side
 MIN_BRIGHTER = 6.0  # grey levels (after smoothing) a card must be brighter than the empty table
 
@@ -108,8 +109,8 @@ def _search(mask: np.ndarray, edges, loose: bool) -> CardSearch:
         fitted = _refine(quad, gx, gy, undistort, search_px=LOOSE_SEARCH_PX if wide else 5.0)
         if fitted is not None and wide:  # search again, narrowly, from the sides just found
             fitted = _refine(distort(fitted[0]) if distort is not None else fitted[0], gx, gy, undistort)
-        if fitted is None:
-            others += 1
+        if fitted is None or fitted[1] > MAX_EDGE_RMS_PX:
+            others += 1  # its sides are not straight edges: a piece of the print, not a card's outline
             continue
         corners_u, rms = fitted
         centre_u = _diagonal_centre(corners_u)
