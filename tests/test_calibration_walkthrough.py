@@ -68,6 +68,19 @@ def test_card_centre_finder_is_subpixel_and_counts_cards():
     assert len(find_card_centres(two.image_bgr, bg).cards) == 2
 
 
+def test_card_centre_finder_on_a_table_as_white_as_the_card():
+    """Seed 7's cream table under a 29 deg camera: the card's margin barely differs from the table,
+    so the "brighter" region is broken pieces (once a piece of the print passed for a card)."""
+    from cardbot.sim.camera_model import random_camera
+
+    world = SimWorld(7, camera=random_camera(7, max_tilt_deg=30.0))
+    bg, renders = _card_frames(world, [(0.0, -50.0), (-100.0, -50.0), (100.0, 50.0)])
+    for r in renders:
+        found = find_card_centres(r.image_bgr, bg)
+        assert len(found.cards) == 1, found.describe()
+        assert np.hypot(*np.subtract(found.cards[0].center_px, r.cards[0].center_px)) < 0.5
+
+
 def test_unattended_walkthrough_in_simulation():
     world = SimWorld(2)
     ui = Scripted()
