@@ -1,0 +1,312 @@
+"""The closed loop in simulation: deal, say, move, look again, score (the paper's robot trials, at scale).
+
+One run: a virtual table with a simulated Dobot beside it (the real pydobot backend over a pty),
+calibrated once by the unattended walkthrough. Each trial deals cards (board frame of that
+calibration), gives one instruction with an exact answer, runs the whole `say` chain with the
+arm, lets the simulator carry the card, and scores from the simulator's ground truth: was the
+right card picked, how far from the true target did it land (mm, table plane), was it refused,
+did anything fail.
+
+Instructions come from two held-out sources: card-language sentences made only from phrasings
+held out of training (cardbot.data.cards_*), and Blocks-corpus human sentences with "block" read
+as "card" (when a Blocks file is given). Only trials whose card and target lie inside the
+calibrated task area are dealt: the arm cannot reach the rest of the table.
+"""
+
+from __future__ import annotations
+
+import math
+import statistics
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Optional
+
+import numpy as np
+
+from .assistant import Assistant, AssistantConfig
+from .calibration import Calibration
+from .data.scenes import PlacedCard
+from .errors import CardbotError
+from .geometry import board_to_table
+
+CARD_COUNTS = (2, 3, 3, 4, 4, 5, 6)  # cards per deal: a Dobot reaches about five cards' worth of table
+VIEW_MARGIN_PX = 12.0  # every dealt card lies at least this far inside the frame
+PLACE_OK_MM = 10.0  # the paper's criterion: placed within 1 cm of the target
+
+
+@dataclass(frozen=True)
+class Trial:
+    index: int
+    source: str  # "cards-heldout" | "blocks"
+    instruction: str
+    cards: tuple[PlacedCard, ...]  # board frame of the calibration
+    moved: str  # code of the card that must move
+    end_board: tuple[float, float]
+
+
+@dataclass(frozen=True)
+class TrialResult:
+    trial: Trial
+    outcome: str  # "placed" | "refused" | "fault"
+    picked: Optional[str] = None  # the card the assistant chose
+    error_mm: Optional[float] = None  # true final centre -> true target, table plane
+    refusal: Optional[str] = None
+    fault: Optional[str] = None
+    seconds: float = 0.0
+    frame_bgr: Optional[np.ndarray] = field(default=None, repr=False, compare=False)  # after the move
+
+    @property
+    def right_card(self) -> bool:
+        return self.picked == self.trial.moved
+
+    @property
+    def within_10mm(self) -> bool:
+        return self.outcome == "placed" and self.right_card and self.error_mm is not None and self.error_mm <= PLACE_OK_MM
+
+
+@dataclass(frozen=True)
+class Summary:
+    trials: int
+    pick_rate: float  # right card picked / trials
+    place_within_10mm: float  # right card placed within 10 mm / trials
+    median_error_mm: Optional[float]  # over trials where the right card was placed
+    refusals: int
+    faults: int
+    by_source: dict
+
+    def to_json(self) -> dict:
+        return {"trials": self.trials, "pick_rate": round(self.pick_rate, 4),
+                "place_within_10mm": round(self.place_within_10mm, 4),
+                "median_error_mm": None if self.median_error_mm is None else round(self.median_error_mm, 3),
+                "refusals": self.refusals, "faults": self.faults, "by_source": self.by_source}
+
+
+def summarise(results: list[TrialResult]) -> Summary:
+    n = len(results)
+    errors = [r.error_mm for r in results if r.outcome == "placed" and r.right_card and r.error_mm is not None]
+    by_source: dict = {}
+    for r in results:
+        s = by_source.setdefault(r.trial.source, {"trials": 0, "right_card": 0, "within_10mm": 0, "refused": 0})
+        s["trials"] += 1
+        s["right_card"] += int(r.right_card)
+        s["within_10mm"] += int(r.within_10mm)
+        s["refused"] += int(r.outcome == "refused")
+    return Summary(n, sum(r.right_card for r in results) / max(n, 1), sum(r.within_10mm for r in results) / max(n, 1),
+                   statistics.median(errors) if errors else None, sum(r.outcome == "refused" for r in results),
+                   sum(r.outcome == "fault" for r in results), by_source)
+
+
+# ---------------------------------------------------------------- trials
+
+
+class TrialMaker:
+    """Deals and instructions whose card and target the arm can reach and the camera can see."""
+
+    def __init__(self, cal: Calibration, to_image: Callable[[np.ndarray], np.ndarray], frame_size_px: tuple[int, int],
+                 blocks_records: Optional[list] = None):
+        self.cal, self.to_image, self.size_px = cal, to_image, frame_size_px
+        area = np.asarray(cal.task_area_mm, dtype=np.float64)  # (K, 2) table mm
+        self.area_lo_mm, self.area_hi_mm = area.min(axis=0), area.max(axis=0)
+        self.blocks = list(blocks_records or [])
+
+    # -- geometry (board -> calibration table mm; the world places cards through the arm frame)
+    def table_mm(self, xy_board) -> np.ndarray:
+        return board_to_table(np.asarray(xy_board, dtype=np.float64).reshape(-1, 2), self.cal.pitch_mm)
+
+    def reachable(self, xy_board) -> bool:
+        p = self.table_mm(xy_board)[0]
+        return bool(np.all(p >= self.area_lo_mm) and np.all(p <= self.area_hi_mm))
+
+    def in_view(self, xy_board) -> bool:
+        """The whole card (its four corners) inside the frame by VIEW_MARGIN_PX."""
+        c = self.table_mm(xy_board)[0]
+        w, h = self.cal.card_size_mm
+        corners = c + np.array([[-w, -h], [w, -h], [w, h], [-w, h]]) / 2.0  # (4, 2) table mm
+        px = self.to_image(corners)  # (4, 2)
+        return bool(np.all(px >= VIEW_MARGIN_PX) and np.all(px[:, 0] <= self.size_px[0] - VIEW_MARGIN_PX)
+                    and np.all(px[:, 1] <= self.size_px[1] - VIEW_MARGIN_PX))
+
+    # -- sources
+    def make(self, index: int, seed: int) -> Trial:
+        rng = np.random.default_rng([seed, index, 0xC105ED])
+        if self.blocks and index % 4 == 3:  # a quarter of the trials speak Blocks, when given
+            trial = self._from_blocks(index, rng)
+            if trial is not None:
+                return trial
+        return self._from_cards_world(index, rng)
+
+    def _from_cards_world(self, index: int, rng) -> Trial:
+        from .data.cards_corpus import MAX_WORDS
+        from .data.cards_intents import sample_intent
+        from .data.cards_text import Chooser, finish, sentence
+        from .data.cards_world import label
+
+        for _ in range(10_000):
+            cards = self._deal(rng)
+            if cards is None:
+                continue
+            intent = sample_intent(rng, cards)
+            if intent is None or intent.target is None:
+                continue  # the loop needs a move
+            start, end = label(intent, cards)
+            if not (self.reachable(start) and self.reachable(end)):
+                continue
+            for _ in range(12):
+                ch = Chooser(rng, True)  # held-out phrasings only
+                text = sentence(intent, cards, ch)
+                if ch.used_heldout and len(text.split()) <= MAX_WORDS:
+                    moved = next(c.code for c in cards if c.position_board == tuple(start))
+                    return Trial(index, "cards-heldout", finish(text, rng), cards, moved, tuple(end))
+        raise CardbotError("could not make a closed-loop trial: the task area is too small for any instruction")
+
+    def _deal(self, rng) -> Optional[tuple[PlacedCard, ...]]:
+        """2..6 distinct cards, centres in the task area grown by one pitch, all in view, none overlapping."""
+        from .data.cards_world import PITCH, SEPARATION, _sample_codes
+
+        n = int(rng.choice(CARD_COUNTS))
+        lo = self.area_lo_mm / np.asarray(self.cal.pitch_mm) * PITCH - PITCH  # board units
+        hi = self.area_hi_mm / np.asarray(self.cal.pitch_mm) * PITCH + PITCH
+        points: list[tuple[float, float]] = []
+        for _ in range(200):
+            x, y = (round(float(v), 4) for v in rng.uniform(lo, hi))
+            if any(abs(x - p[0]) < SEPARATION * 1.05 and abs(y - p[1]) < SEPARATION * 1.05 for p in points):
+                continue
+            if self.in_view((x, y)):
+                points.append((x, y))
+                if len(points) == n:
+                    codes = _sample_codes(rng, n)
+                    return tuple(PlacedCard(code, x, y) for code, (x, y) in zip(codes, points))
+        return None
+
+    def _from_blocks(self, index: int, rng) -> Optional[Trial]:
+        for _ in range(200):
+            rec = self.blocks[int(rng.integers(len(self.blocks)))]
+            if not (self.reachable(rec.start_board) and self.reachable(rec.end_board)):
+                continue
+            cards = tuple(c for c in rec.cards if self.in_view(c.position_board))
+            moved = next((c.code for c in cards if c.position_board == tuple(rec.start_board)), None)
+            if moved is not None and len(cards) >= 2:
+                return Trial(index, "blocks", rec.instruction, cards, moved, tuple(rec.end_board))
+        return None
+
+
+# ---------------------------------------------------------------- the run
+
+
+class Quiet:
+    """The walkthrough's prompter when nobody is there: every question takes its default."""
+
+    def say(self, text: str) -> None:
+        pass
+
+    def ask(self, question: str, default: str = "") -> str:
+        return default
+
+    def show(self, frame, marks) -> None:
+        pass
+
+
+class _WorldAssistant(Assistant):
+    """The assistant on a given simulated world and calibration (the closed loop's own set-up)."""
+
+    def open_world(self, world, cal: Calibration) -> "_WorldAssistant":
+        import torch
+
+        from . import interpret as ip
+        from .model.checkpoint import load_model
+
+        torch.set_num_threads(1)
+        self.loaded = load_model(self.config.weights_path)
+        self.encoding = ip.identity_encoding(self.loaded.meta, self.loaded.model.config.n_identities)
+        self.world, self.source, self.calibration, self.arm = world, world.source, cal, world.arm
+        self.notes += [f"weights: {self.config.weights_path}", f"calibration: {cal.summary()}"]
+        return self
+
+
+class ClosedLoop:
+    """Set up once (world, walkthrough, model); then run trials one by one."""
+
+    def __init__(self, seed: int = 0, weights: str = "", blocks_path: Optional[Path] = None,
+                 time_scale: float = 200.0):
+        self.seed, self.weights, self.blocks_path, self.time_scale = seed, weights, blocks_path, time_scale
+        self.world = self.assistant = self.maker = self.calibration = None
+
+    def open(self) -> "ClosedLoop":
+        from .calibration import check_rms
+        from .calibration_walkthrough import Walkthrough, WalkthroughOptions
+        from .sim.tabletop import default_camera
+        from .sim.world import SimWorld
+
+        camera = default_camera(1280, 720)
+        self.world = SimWorld(self.seed, camera, time_scale=self.time_scale)
+        walk = Walkthrough(self.world.source, self.world.arm, Quiet(), WalkthroughOptions(name=f"closed-loop-{self.seed}"),
+                           helper=self.world)
+        self.calibration = check_rms(walk.calibrate().calibration)
+        self.world.clear_table()
+        # the true mapping of the calibration's table frame to image px, for dealing cards in view
+        to_world = lambda mm: self.world.true_arm_to_table(self.calibration.table_to_arm.apply(mm))  # noqa: E731
+        blocks = None
+        if self.blocks_path is not None:
+            from .data.cards_blocks import blocks_as_cards
+
+            blocks, _ = blocks_as_cards(self.blocks_path, seed=self.seed)
+        self.maker = TrialMaker(self.calibration, lambda mm: camera.table_to_image(to_world(mm)),
+                                (camera.width_px, camera.height_px), blocks)
+        config = AssistantConfig(camera=f"sim:{self.seed}", arm="sim", weights=self.weights, arm_from_default=False,
+                                 sim_time_scale=self.time_scale)
+        self.assistant = _WorldAssistant(config).open_world(self.world, self.calibration)
+        return self
+
+    def close(self) -> None:
+        if self.assistant is not None:
+            self.assistant.close()
+
+    def __enter__(self) -> "ClosedLoop":
+        return self.open()
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def _true_table(self, xy_board) -> np.ndarray:
+        """Board (calibration frame) -> the simulator's true table mm, through the calibrated arm frame."""
+        mm = self.maker.table_mm(xy_board)
+        return self.world.true_arm_to_table(self.calibration.table_to_arm.apply(mm))
+
+    def _deal(self, trial: Trial) -> None:
+        from .sim.scene import CardPlacement
+
+        rng = np.random.default_rng([self.seed, trial.index, 0xDEA1])
+        placed = [CardPlacement(c.code, tuple(map(float, self._true_table(c.position_board)[0])),
+                                float(rng.normal(0.0, 3.0))) for c in trial.cards]  # turned a little, as people lay them
+        self.world.source.scene = self.world.source.scene.with_cards(placed)
+
+    def run_trial(self, trial: Trial, keep_frame: bool = False) -> TrialResult:
+        t0 = time.perf_counter()
+        self._deal(trial)
+        try:
+            result = self.assistant.say(trial.instruction, confirm=lambda plan: True)
+        except CardbotError as e:  # a fault: the arm, the camera or the model failed
+            return TrialResult(trial, "fault", fault=str(e), seconds=time.perf_counter() - t0)
+        picked = result.pick.card if result.pick is not None else None
+        if result.refusal is not None:
+            return TrialResult(trial, "refused", picked=picked, refusal=result.refusal, seconds=time.perf_counter() - t0)
+        if not result.result.get("ok", True) or not result.result.get("moved", False):
+            return TrialResult(trial, "fault", picked=picked, fault=str(result.result.get("error", "not moved")),
+                               seconds=time.perf_counter() - t0)
+        target = self._true_table(trial.end_board)[0]
+        final = next((c for c in reversed(self.world.scene.cards) if c.code == trial.moved), None)
+        error = float(np.hypot(*(np.asarray(final.center_mm) - target))) if final is not None else None
+        frame = self.world.source.read().image_bgr if keep_frame else None
+        return TrialResult(trial, "placed", picked=picked, error_mm=error, seconds=time.perf_counter() - t0,
+                           frame_bgr=frame)
+
+    def run(self, n: int, progress: Optional[Callable[[TrialResult], None]] = None,
+            keep_frames: bool = False) -> list[TrialResult]:
+        out = []
+        for i in range(n):
+            r = self.run_trial(self.maker.make(i, self.seed), keep_frame=keep_frames)
+            out.append(r)
+            if progress is not None:
+                progress(r)
+        return out

@@ -1,0 +1,68 @@
+"""The closed loop: trials the arm can reach, the whole chain with the simulated Dobot, honest scoring."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from cardbot.closed_loop import ClosedLoop, TrialResult, summarise
+
+WATCHDOG_S = 240
+
+
+@pytest.fixture(scope="module")
+def loop():
+    with ClosedLoop(seed=3) as cl:
+        yield cl
+
+
+def test_trials_are_reachable_visible_and_deterministic(loop):
+    trials = [loop.maker.make(i, loop.seed) for i in range(12)]
+    assert [t.instruction for t in trials] == [loop.maker.make(i, loop.seed).instruction for i in range(12)]
+    for t in trials:
+        assert 2 <= len(t.cards) <= 6 and t.moved in [c.code for c in t.cards]
+        start = next(c.position_board for c in t.cards if c.code == t.moved)
+        assert loop.maker.reachable(start) and loop.maker.reachable(t.end_board)
+        assert all(loop.maker.in_view(c.position_board) for c in t.cards)
+        assert max(abs(np.subtract(start, t.end_board))) >= 0.05  # a real move
+    assert len({t.instruction for t in trials}) == len(trials)
+
+
+def test_the_dealt_cards_are_where_the_calibration_says(loop):
+    """Dealing goes board -> calibrated table -> arm -> true table: the detector, through the
+    calibration, must see each card at its board position (a frame mix-up would show here)."""
+    trial = loop.maker.make(0, loop.seed)
+    loop._deal(trial)
+    frame = loop.assistant.capture()
+    dets = loop.assistant.detect(frame)
+    pitch = np.asarray(loop.calibration.pitch_mm)
+    for c in trial.cards:
+        want_mm = np.asarray(c.position_board) * 6.0 * pitch
+        near = min(dets, key=lambda d: np.hypot(*(np.asarray(d.center_mm) - want_mm)))
+        assert np.hypot(*(np.asarray(near.center_mm) - want_mm)) < 2.0
+
+
+def test_a_trial_runs_the_whole_chain_and_is_scored_from_the_truth(loop):
+    r = loop.run_trial(loop.maker.make(1, loop.seed))
+    assert r.outcome in ("placed", "refused")
+    if r.outcome == "placed":
+        final = next(c for c in reversed(loop.world.scene.cards) if c.code == r.trial.moved) if r.right_card else None
+        if final is not None:
+            target = loop._true_table(r.trial.end_board)[0]
+            assert r.error_mm == pytest.approx(float(np.hypot(*(np.asarray(final.center_mm) - target))))
+    else:
+        assert r.refusal
+
+
+def test_summary_counts():
+    from cardbot.closed_loop import Trial
+
+    t = Trial(0, "cards-heldout", "x", (), "3h", (0.0, 0.0))
+    rs = [TrialResult(t, "placed", picked="3h", error_mm=2.0), TrialResult(t, "placed", picked="3h", error_mm=12.0),
+          TrialResult(t, "placed", picked="4h", error_mm=1.0), TrialResult(t, "refused", refusal="no"),
+          TrialResult(dataclasses.replace(t, source="blocks"), "fault", fault="arm")]
+    s = summarise(rs)
+    assert (s.trials, s.refusals, s.faults) == (5, 1, 1)
+    assert s.pick_rate == pytest.approx(2 / 5) and s.place_within_10mm == pytest.approx(1 / 5)
+    assert s.median_error_mm == pytest.approx(7.0)  # right card only: 2 and 12
+    assert s.by_source["blocks"]["trials"] == 1
