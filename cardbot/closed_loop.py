@@ -15,7 +15,6 @@ calibrated task area are dealt: the arm cannot reach the rest of the table.
 
 from __future__ import annotations
 
-import math
 import statistics
 import time
 from dataclasses import dataclass, field

@@ -1,6 +1,5 @@
 """Rasteriser, Lang-UNet shapes, attention masking, soft-argmax, checkpoints."""
 
-import math
 
 import pytest
 import torch
