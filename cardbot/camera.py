@@ -194,15 +194,18 @@ class LiveSource(FrameSource):
 
 
 class VirtualTableSource(FrameSource):
-    """The virtual tabletop: a seeded deal seen by the standard simulated camera.
-    The scene can be changed (a simulated arm moves cards) and is rendered on each read."""
+    """The virtual tabletop: a seeded deal (or the scene given) seen by the standard simulated camera
+    (or the one given). The scene can be changed, a simulated arm moves cards, and each read
+    renders it with fresh sensor noise, so two frames of an unchanged table differ only as two
+    real camera frames do."""
 
-    def __init__(self, spec: str, seed: int, width_px: int = 1280, height_px: int = 720):
+    def __init__(self, spec: str, seed: int, width_px: int = 1280, height_px: int = 720, *,
+                 scene=None, camera=None):
         from .sim.tabletop import default_camera, random_scene
 
         self.spec, self.seed = spec, seed
-        self.scene = random_scene(seed, layout="scatter")
-        self.camera = default_camera(width_px, height_px)
+        self.camera = camera if camera is not None else default_camera(width_px, height_px)
+        self.scene = scene if scene is not None else random_scene(seed, layout="scatter")
         self._count = 0
 
     def read(self, timeout_s: float = 5.0) -> Frame:

@@ -272,19 +272,19 @@ def test_every_card_and_style_draws():
 
 
 def test_virtual_tabletop_moves_cards_and_refreshes_noise():
-    from cardbot.sim.tabletop import VirtualTabletop
-    table = VirtualTabletop.random(seed=4, n_cards=5, layout="scatter")
-    first = table.capture()
-    second = table.capture()
+    from cardbot.camera import VirtualTableSource
+    table = VirtualTableSource("sim:4", 4, scene=random_scene(4, 5, "scatter"))
+    first, second = table.read(), table.read()
     assert not np.array_equal(first.image_bgr, second.image_bgr)  # new sensor noise
-    assert [t.code for t in first.cards] == [t.code for t in second.cards]
+    assert [t.code for t in first.truth.cards] == [t.code for t in second.truth.cards]
     code = table.scene.cards[0].code
-    table.move(code, (0.0, 0.0), 30.0)
-    moved = table.truth()
+    table.scene = table.scene.moved(code, (0.0, 0.0), 30.0)
+    moved = table.read().truth.cards
     assert moved[-1].code == code and moved[-1].center_mm == (0.0, 0.0) and moved[-1].angle_deg == 30.0
     np.testing.assert_allclose(moved[-1].center_px, table.camera.table_to_image(np.zeros((1, 2)))[0])
+    assert compute_truth(table.scene, table.camera)[-1].center_mm == (0.0, 0.0)
     with pytest.raises(SceneError):
-        table.move("Xx", (0, 0), 0)
+        table.scene.moved("Xx", (0, 0), 0)
 
 
 def test_shadows_fall_on_lower_cards_not_on_upper_ones():

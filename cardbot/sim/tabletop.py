@@ -5,7 +5,7 @@ This module is the public face of cardbot.sim's scene/camera/render modules:
     scene = random_scene(seed=7, n_cards=8, layout="grid")
     frame = render(scene, default_camera(), seed=7)     # frame.image_bgr, frame.cards (truth)
     scene = scene.moved("10h", (120.0, -40.0), 15.0)     # the card lifted and put down on top
-    table = VirtualTabletop.random(seed=7)               # or statefully: table.capture(), table.move(...)
+    source = VirtualTableSource("sim:7", 7)              # statefully (cardbot.camera): source.read(), source.scene = ...
 
 Ground truth: CardTruth.corners_px are the sharp (un-rounded) corners of each card face, TL, TR,
 BR, BL of the upright card, projected with the lens distortion; the drawn outline's 50 % coverage
@@ -39,42 +39,8 @@ __all__ = [
     "Distractor", "FaceStyle", "GlareSpot", "LAYOUTS", "Lighting", "PATTERN_KINDS", "RANK_STYLES", "Rendering",
     "SUIT_STYLES", "Scene", "SceneError", "ShadowStyle", "TABLE_KINDS", "TableStyle", "TextureError",
     "card_corners_mm", "compute_truth", "contact_sheet", "default_camera", "draw_face", "draw_truth",
-    "fit_focal_px", "random_camera", "random_scene", "render", "VirtualTabletop",
+    "fit_focal_px", "random_camera", "random_scene", "render",
 ]
-
-
-class VirtualTabletop:
-    """A table that changes: the scene, the camera that watches it, and a frame counter.
-
-    For closed-loop use (the simulated arm moves cards, the assistant looks again): every
-    capture() renders the current scene with fresh sensor noise (seed + frame number), so two
-    frames of an unchanged table differ only as two real camera frames do.
-    """
-
-    def __init__(self, scene: Scene, camera: CameraModel | None = None, seed: int = 0) -> None:
-        self.scene = scene
-        self.camera = camera if camera is not None else default_camera()
-        self.seed = int(seed)
-        self.frames = 0  # frames captured so far
-
-    @classmethod
-    def random(cls, seed: int, n_cards: int | None = None, layout: str = "scatter",
-               camera: CameraModel | None = None) -> "VirtualTabletop":
-        camera = camera if camera is not None else default_camera()
-        return cls(random_scene(seed, n_cards, layout, camera=camera), camera, seed)
-
-    def capture(self) -> Rendering:
-        rendering = render(self.scene, self.camera, seed=self.seed * 100003 + self.frames)
-        self.frames += 1
-        return rendering
-
-    def move(self, code: str, center_mm: tuple[float, float], angle_deg: float) -> None:
-        """Lift the card and put it down on top of the others (SceneError if it is not there)."""
-        self.scene = self.scene.moved(code, center_mm, angle_deg)
-
-    def truth(self) -> tuple[CardTruth, ...]:
-        """The current cards' ground truth without rendering pixels."""
-        return compute_truth(self.scene, self.camera)
 
 
 def draw_truth(rendering: Rendering) -> np.ndarray:

@@ -44,15 +44,6 @@ class SimWorldError(CardbotError):
     exit_code = 2
 
 
-class WorldSource(VirtualTableSource):
-    """A virtual-tabletop frame source showing the world's current scene through its camera."""
-
-    def __init__(self, spec: str, seed: int, scene: Scene, camera: CameraModel):
-        # no super().__init__: it draws its own scene and camera; this one shows the world's
-        self.spec, self.seed, self.scene, self.camera = spec, seed, scene, camera
-        self._count = 0
-
-
 class SimWorld:
     """The virtual table, its camera (`source`) and a simulated Dobot (`arm`, not yet connected)."""
 
@@ -65,7 +56,7 @@ class SimWorld:
         if scene is None:  # a cleared table: the seed's table, light and deck, no cards or clutter
             scene = dataclasses.replace(random_scene(self.seed, layout="scatter", camera=self.camera).with_cards([]),
                                         distractors=())
-        self.source = WorldSource(f"sim:{self.seed}", self.seed, scene, self.camera)
+        self.source = VirtualTableSource(f"sim:{self.seed}", self.seed, scene=scene, camera=self.camera)
         self.base_offset_mm = float(base_offset_mm)
         self.base_yaw_deg = float(base_yaw_deg)
         self.table_z_mm = float(table_z_mm)
