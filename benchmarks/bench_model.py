@@ -1,6 +1,8 @@
-"""Inference latency of the shipped Lang-UNet: one instruction, one 20-block scene, 1 thread.
+"""Inference of the shipped Lang-UNet on this CPU: latency of one instruction (one 20-block scene,
+tokenise + rasterise + forward) and throughput of batches of 64 (forward only, inputs made once).
 
-python benchmarks/bench_model.py [--quick] [--weights PATH]  -> benchmarks/results/model.md
+python benchmarks/bench_model.py [--quick] [--weights PATH] [--threads N] [--out PATH]
+  -> benchmarks/results/model.md
 """
 
 from __future__ import annotations
@@ -28,6 +30,8 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="20 timed runs instead of 300")
     ap.add_argument("--weights", type=Path, default=ROOT / "weights" / "blocks-lang-unet.pt")
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--batch", type=int, default=64)
+    ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "model.md")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     loaded = load_model(args.weights)
@@ -43,6 +47,7 @@ def main() -> None:
         times_ms.append((time.perf_counter() - t0) * 1000)
     times_ms.sort()
     med, p90 = statistics.median(times_ms), times_ms[int(0.9 * (n - 1))]
+    batch_ms = _batch_ms(loaded, dev, args.batch, 3 if args.quick else 20)
     params = sum(p.numel() for p in loaded.model.parameters())
     lines = [
         "# Lang-UNet inference latency",
@@ -57,12 +62,38 @@ def main() -> None:
         f"- one instruction (tokenise + rasterise 20 blocks + forward): median **{med:.2f} ms**, "
         f"p90 {p90:.2f} ms, min {times_ms[0]:.2f} ms, max {times_ms[-1]:.2f} ms",
         f"- target: median <= 10 ms: {'met' if med <= 10 else 'NOT met'}",
+        f"- batch of {args.batch} (forward only): median **{batch_ms:.1f} ms** per batch, "
+        f"{batch_ms / args.batch:.2f} ms per instruction, {1000 * args.batch / batch_ms:.0f} instructions/s",
         "",
     ]
-    out = ROOT / "benchmarks" / "results" / "model.md"
+    out = args.out
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text("\n".join(lines))
     print("\n".join(lines))
+
+
+@torch.no_grad()
+def _batch_ms(loaded, dev, batch: int, runs: int) -> float:
+    """Median ms of one forward pass over `batch` dev instructions (padded tokens, rasterised scenes)."""
+    from cardbot.language import tokenize
+    from cardbot.model.grid import rasterise, scene_tensors
+
+    exs = [dev[i % len(dev)] for i in range(batch)]
+    ids = [loaded.vocab.encode([t.text for t in tokenize(e.instruction)] or ["<unk>"])[0] for e in exs]
+    t_max = max(len(i) for i in ids)
+    tokens = torch.zeros(batch, t_max, dtype=torch.long)  # (B, T), 0 = padding
+    for k, i in enumerate(ids):
+        tokens[k, :len(i)] = torch.tensor(i)
+    mask = tokens != 0  # (B, T)
+    model = loaded.model
+    x, s, f = rasterise(model.config.grid(), scene_tensors([list(e.objects) for e in exs], model.config.n_identities))
+    model(tokens, mask, x, s, f)  # warm-up
+    times = []
+    for _ in range(runs):
+        t0 = time.perf_counter()
+        model(tokens, mask, x, s, f)
+        times.append((time.perf_counter() - t0) * 1000)
+    return statistics.median(times)
 
 
 if __name__ == "__main__":

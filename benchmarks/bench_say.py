@@ -5,7 +5,8 @@ from capture to a checked plan (capture, detect, model, interpret, plan; no moti
 Cold: `python -m cardbot say ... --json --no-log` as a subprocess, wall time to exit.
 Targets (issue 7): warm median <= 100 ms, cold <= 3 s.
 
-python benchmarks/bench_say.py [--weights PATH] [--runs 30] [--cold 3]  -> benchmarks/results/say.md
+python benchmarks/bench_say.py [--weights PATH] [--runs 30] [--cold 3] [--quick] [--out PATH]
+  -> benchmarks/results/say.md
 """
 
 from __future__ import annotations
@@ -35,8 +36,11 @@ def main() -> None:
     ap.add_argument("--instruction", default="move the 5 a little to the right")
     ap.add_argument("--runs", type=int, default=30)
     ap.add_argument("--cold", type=int, default=3)
+    ap.add_argument("--quick", action="store_true", help="5 warm runs, 1 cold start")
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "say.md")
     args = ap.parse_args()
+    if args.quick:
+        args.runs, args.cold = 5, 1
     os.environ["CARDBOT_HOME"] = tempfile.mkdtemp(prefix="bench-say-")  # no user calibration or log
 
     cfg = AssistantConfig(camera=args.camera, arm="dry-run", weights=str(args.weights))
