@@ -70,6 +70,7 @@ def main() -> None:
     ap.add_argument("--weights", type=Path, default=ROOT / "weights" / "blocks-lang-unet.pt")
     ap.add_argument("--draws", type=int, default=5, help="random renumberings per instruction")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "bias_probe.md")
     args = ap.parse_args()
     torch.set_num_threads(1)
     loaded = load_model(args.weights)
@@ -109,7 +110,7 @@ def main() -> None:
         *rows,
         "",
     ]
-    out = ROOT / "benchmarks" / "results" / "bias_probe.md"
+    out = args.out
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text("\n".join(lines))
     print("\n".join(lines))

@@ -48,10 +48,11 @@ def root(
         out.print(ctx.get_help())
 
 
-from . import (arm_cmd, calibrate_cmd, config_cmd, data_cards_cmd, data_cmd, detect, eval_cmd,  # noqa: E402
+from . import (arm_cmd, bench_cmd, calibrate_cmd, config_cmd, data_cards_cmd, data_cmd, detect, eval_cmd,  # noqa: E402
                train_cmd, train_identifier_cmd)
 
 config_cmd.register(app)
+bench_cmd.register(app)
 detect.register(app)
 arm_cmd.register(app)
 calibrate_cmd.register(app)

@@ -1,0 +1,86 @@
+"""The model issues' accuracy tables from the shipped weights, with the paper's metrics.
+
+    python benchmarks/bench_accuracy.py [--quick] [--out benchmarks/results/accuracy.md]
+
+Rows: the Blocks model on the Blocks dev split (the test split is held back); the cards model
+(weights/cardbot-lang-unet.pt, when shipped) on card-language sentences made only from held-out
+phrasings (`cardbot data cards` held-out split, seed 0, new scenes) and on the Blocks dev split read
+as cards; the synthetic Lang-UNet (weights/synthetic-lang-unet.pt, when shipped) on the synthetic
+test split it is judged on. TA: |dx| and |dy| < 0.05 board units. --quick: 64 lines per row.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+HELDOUT_N = 2000
+PAPER = {"blocks": "Table I, Blocks test: Lang-UNet 97.00 % start / 60.07 % end TA; best rows 98.51 % start and "
+                   "66.85 % end (LSTM-Attn-NoGround)"}
+
+
+def _fmt(m: dict | None) -> str:
+    if m is None:
+        return "-"
+    return f"{100 * m['ta']:.2f} % (MSE {m['mse']:.4f})"
+
+
+def main() -> None:
+    import torch
+
+    from cardbot.data.blocks import default_blocks_dir, split_path
+    from cardbot.evaluate import blocks_examples_for, evaluate_examples, metrics_json, model_examples
+    from cardbot.model.checkpoint import load_model
+    from cardbot.paths import weights_dir
+
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "accuracy.md")
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    limit = 64 if args.quick else None
+    dev_path = split_path(default_blocks_dir(), "dev")
+    rows = []
+
+    def row(name: str, weights: Path, data: str, examples) -> None:
+        loaded = load_model(weights)
+        examples = list(examples(loaded))[:limit]
+        t0 = time.perf_counter()
+        m, _ = evaluate_examples(loaded.model, loaded.vocab, examples)
+        m = metrics_json(m)
+        rows.append((name, weights.name, data, m["n"], _fmt(m["start"]), _fmt(m["end"]), time.perf_counter() - t0))
+
+    blocks_w = weights_dir() / "blocks-lang-unet.pt"
+    row("Blocks model", blocks_w, "Blocks dev", lambda ld: blocks_examples_for(ld, dev_path))
+    cards_w = weights_dir() / "cardbot-lang-unet.pt"
+    if cards_w.is_file():
+        from cardbot.data.cards_corpus import make_records
+
+        records = make_records(limit or HELDOUT_N, seed=0, split="heldout")
+        row("cards model", cards_w, f"cards held-out phrasings ({len(records)} lines)",
+            lambda ld: model_examples(ld, records)[0])
+        row("cards model", cards_w, "Blocks dev, block read as card", lambda ld: blocks_examples_for(ld, dev_path))
+    synth_w = weights_dir() / "synthetic-lang-unet.pt"
+    if synth_w.is_file():
+        rows.append(("synthetic model", synth_w.name, "see benchmarks/results/table1.md", "-", "-", "-", 0.0))
+    lines = ["# Model accuracy", "",
+             f"Command: `python benchmarks/bench_accuracy.py{' --quick' if args.quick else ''}`", "",
+             f"Machine: {platform.machine()}, {os.cpu_count()} CPUs, torch {torch.__version__}, 1 thread.", "",
+             "| model | weights | data | lines | start TA | end TA | s |", "|---|---|---|---|---|---|---|"]
+    lines += [f"| {a} | `{b}` | {c} | {d} | {e} | {f} | {g:.1f} |" for a, b, c, d, e, f, g in rows]
+    lines += ["", "Paper: " + PAPER["blocks"] + ". Issue targets: Blocks test start >= 98.6 %, end >= 67 %; cards "
+              "held-out start >= 99 %, end >= 95 %; cards model on Blocks dev within 3 points of the Blocks model."]
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,79 @@
+"""Detection time per frame at 720p and 1080p on this CPU (accuracy is bench_detect.py's job).
+
+    python benchmarks/bench_detect_speed.py [--frames 20] [--out benchmarks/results/detect_speed.md]
+
+Frames: virtual-tabletop deals (seeds 800000..; scatter, grid and touching layouts in turn) seen
+by the standard overhead camera at each size, rendered before timing. detect() gets the camera's
+image -> table homography as a calibrated cardbot does; identification included; torch and
+OpenCV one thread. Wall time and CPU time (steadier when other jobs share the cores).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+SIZES = ((1280, 720), (1920, 1080))
+LAYOUTS = ("scatter", "grid", "touching")
+
+
+def time_size(width: int, height: int, frames: int) -> dict:
+    import cv2
+    import torch
+
+    from cardbot.sim.tabletop import default_camera, random_scene, render
+    from cardbot.vision.detector import detect
+    from cardbot.vision.identify import load_identifier
+
+    torch.set_num_threads(1)
+    cv2.setNumThreads(1)
+    cam = default_camera(width, height)
+    h_i2t = np.linalg.inv(cam.homography_table_to_image())
+    shots = [render(random_scene(800_000 + k, layout=LAYOUTS[k % 3], camera=cam), cam, k) for k in range(frames)]
+    ident = load_identifier()
+    detect(shots[0].image_bgr, h_i2t, identifier=ident)  # warm-up: first-call allocations
+    wall, cpu, found, cards = [], [], 0, 0
+    for shot in shots:
+        t0, c0 = time.perf_counter(), time.process_time()
+        dets = detect(shot.image_bgr, h_i2t, identifier=ident)
+        wall.append((time.perf_counter() - t0) * 1000)
+        cpu.append((time.process_time() - c0) * 1000)
+        found += len(dets)
+        cards += sum(1 for t in shot.cards if t.visible_fraction >= 0.5)
+    return {"size": f"{width}x{height}", "frames": frames, "wall_ms": statistics.median(wall),
+            "cpu_ms": statistics.median(cpu), "max_wall_ms": max(wall), "detections": found, "cards": cards}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--frames", type=int, default=20)
+    ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "detect_speed.md")
+    args = ap.parse_args()
+    rows = [time_size(w, h, args.frames) for w, h in SIZES]
+    lines = ["# Detection time per frame", "",
+             f"Command: `python benchmarks/bench_detect_speed.py --frames {args.frames}`", "",
+             f"Machine: {platform.machine()}, {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f} at the end; "
+             "torch and OpenCV 1 thread; identification included.", "",
+             "| frame | frames | median wall ms | median CPU ms | max wall ms | detections / cards | target |",
+             "|---|---|---|---|---|---|---|"]
+    for r in rows:
+        target = "<= 25 ms" if r["size"] == "1280x720" else ""
+        lines.append(f"| {r['size']} | {r['frames']} | {r['wall_ms']:.1f} | {r['cpu_ms']:.1f} | {r['max_wall_ms']:.1f} | "
+                     f"{r['detections']} / {r['cards']} | {target} |")
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
