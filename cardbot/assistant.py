@@ -203,6 +203,22 @@ class Assistant:
         self.arm = self._make_arm()
         return self
 
+    def open_offline(self, calibration: Calibration, source) -> "Assistant":
+        """Model and arm with a given calibration and frame source (no camera is opened): for
+        re-running logged frames, as `cardbot replay` does. Weights fail fast, as in open()."""
+        import torch
+
+        from .model.checkpoint import load_model
+
+        torch.set_num_threads(1)
+        self.loaded = load_model(self.config.weights_path)
+        self.encoding = ip.identity_encoding(self.loaded.meta, self.loaded.model.config.n_identities)
+        self.notes.append(f"weights: {self.config.weights_path}")
+        self.calibration, self.source = calibration, source
+        self.notes.append(f"calibration: {calibration.summary()}")
+        self.arm = self._make_arm()
+        return self
+
     def _make_arm(self):
         from .arm import make_arm
 

@@ -44,8 +44,10 @@ def root(
     if verbose:
         settings = settings.with_flags(verbose=True)
     ctx.obj = settings
-    if ctx.invoked_subcommand is None:
-        out.print(ctx.get_help())
+    if ctx.invoked_subcommand is None:  # bare `cardbot`: the REPL with the settings' defaults
+        from .repl_cmd import run_repl
+
+        raise typer.Exit(run_repl(ctx))
 
 
 from . import (arm_cmd, bench_cmd, calibrate_cmd, config_cmd, data_cards_cmd, data_cmd, detect, eval_cmd,  # noqa: E402
@@ -61,8 +63,10 @@ train_cmd.register(app)
 eval_cmd.register(app)
 data_cards_cmd.add_to(data_cmd.data_app)
 data_cmd.register(app)
-from . import say_cmd  # noqa: E402
+from . import replay_cmd, repl_cmd, say_cmd  # noqa: E402
 say_cmd.register(app)
+repl_cmd.register(app)
+replay_cmd.register(app)
 
 def main() -> None:
     app()
