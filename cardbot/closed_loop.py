@@ -210,16 +210,8 @@ class _WorldAssistant(Assistant):
     """The assistant on a given simulated world and calibration (the closed loop's own set-up)."""
 
     def open_world(self, world, cal: Calibration) -> "_WorldAssistant":
-        import torch
-
-        from . import interpret as ip
-        from .model.checkpoint import load_model
-
-        torch.set_num_threads(1)
-        self.loaded = load_model(self.config.weights_path)
-        self.encoding = ip.identity_encoding(self.loaded.meta, self.loaded.model.config.n_identities)
-        self.world, self.source, self.calibration, self.arm = world, world.source, cal, world.arm
-        self.notes += [f"weights: {self.config.weights_path}", f"calibration: {cal.summary()}"]
+        self.world = world  # _make_arm then hands out the world's arm, which carries the cards
+        self.open_offline(cal, world.source)
         return self
 
 
