@@ -45,7 +45,7 @@ def run_repl(ctx: typer.Context, *, camera: Optional[str] = None, arm: Optional[
     from ..assistant import Assistant, AssistantConfig
     from ..repl import LineReader, Repl, history_path
     from ..session import SessionLog
-    from .say_cmd import _log, _show
+    from .say_cmd import log_result, show_result
 
     settings = settings_of(ctx).with_flags(camera=camera, arm=arm, port=port, weights=weights,
                                            calibration=calibration)
@@ -59,8 +59,8 @@ def run_repl(ctx: typer.Context, *, camera: Optional[str] = None, arm: Optional[
             for note in bot.notes:
                 err.print(note, markup=False)
             bot.connect_arm()  # a missing or alarmed arm fails now, before the first prompt
-            repl = Repl(bot, LineReader(history_path()), show=lambda result: _show(result, False),
-                        log=lambda result: _log(log, sid, result, bot), ask=_ask, out=out, err=err, yes=yes)
+            repl = Repl(bot, LineReader(history_path()), show=lambda result: show_result(result, False),
+                        log=lambda result: log_result(log, sid, result, bot), ask=_ask, out=out, err=err, yes=yes)
             return repl.run()
     finally:
         if log is not None:

@@ -171,7 +171,7 @@ def _execute(rows, rp, backend: str, port: str, yes: bool) -> dict:
 def _log_rows(log, sid, rows, executed, rp) -> list[str]:
     import dataclasses
 
-    from .say_cmd import _log
+    from .say_cmd import log_result
 
     warnings = []
     for c, r in rows:
@@ -182,7 +182,7 @@ def _log_rows(log, sid, rows, executed, rp) -> list[str]:
             moved = done.get("steps_done", 0) > 0 and done["mode"] != "dry-run"
             r = dataclasses.replace(r, result={**done, "moved": moved})
         rp.bot.calibration = rp.used[c.interaction_id]  # the row's own calibration identity goes in the log
-        warning = _log(log, sid, r, rp.bot)
+        warning = log_result(log, sid, r, rp.bot)
         if warning:
             warnings.append(warning)
             break  # one warning says it: the log is unusable

@@ -62,8 +62,8 @@ def register(app: typer.Typer) -> None:
                 if as_json and not yes and config.arm != "dry-run" and result.plan is not None \
                         and not result.result.get("moved"):
                     err.print("note: with --json the arm only moves with --yes", markup=False)
-                warning = _log(log, sid, result, bot)
-                _show(result, as_json)
+                warning = log_result(log, sid, result, bot)
+                show_result(result, as_json)
                 if overlay is not None:
                     from ..overlay import write_image
                     from ..ui import draw_say_overlay
@@ -109,7 +109,7 @@ def _exit_code(result) -> int:
     return 0
 
 
-def _log(log, sid, result, bot) -> str | None:
+def log_result(log, sid, result, bot) -> str | None:
     """Record the interaction; a failure is a warning (the result is still shown)."""
     from ..session import InteractionRecord, file_sha256, log_safely
 
@@ -137,7 +137,7 @@ def _log(log, sid, result, bot) -> str | None:
     return warning
 
 
-def _show(result, as_json: bool) -> None:
+def show_result(result, as_json: bool) -> None:
     from ..ui import attention_text, cards_table, pick_place_lines, plan_lines
 
     if as_json:
