@@ -40,8 +40,9 @@ class Trial:
     source: str  # "cards-heldout" | "blocks"
     instruction: str
     cards: tuple[PlacedCard, ...]  # board frame of the calibration
-    moved: str  # code of the card that must move
+    moved: str  # code of the card that must move ("" when the instruction cannot be done)
     end_board: tuple[float, float]
+    impossible: str = ""  # why it cannot be done (a card that is not there, two that fit): must be refused
 
 
 @dataclass(frozen=True)
@@ -57,7 +58,7 @@ class TrialResult:
 
     @property
     def right_card(self) -> bool:
-        return self.picked == self.trial.moved
+        return not self.trial.impossible and self.picked == self.trial.moved
 
     @property
     def within_10mm(self) -> bool:
@@ -66,22 +67,27 @@ class TrialResult:
 
 @dataclass(frozen=True)
 class Summary:
-    trials: int
+    trials: int  # instructions that can be done
     pick_rate: float  # right card picked / trials
     place_within_10mm: float  # right card placed within 10 mm / trials
     median_error_mm: Optional[float]  # over trials where the right card was placed
-    refusals: int
+    refusals: int  # of instructions that could be done: each one unjustified
     faults: int
     by_source: dict
+    impossible: int = 0  # instructions that cannot be done (a card not there, or two that fit) ...
+    impossible_refused: int = 0  # ... and how many of them were refused, as they must be
 
     def to_json(self) -> dict:
         return {"trials": self.trials, "pick_rate": round(self.pick_rate, 4),
                 "place_within_10mm": round(self.place_within_10mm, 4),
                 "median_error_mm": None if self.median_error_mm is None else round(self.median_error_mm, 3),
-                "refusals": self.refusals, "faults": self.faults, "by_source": self.by_source}
+                "refusals": self.refusals, "faults": self.faults, "impossible": self.impossible,
+                "impossible_refused": self.impossible_refused, "by_source": self.by_source}
 
 
 def summarise(results: list[TrialResult]) -> Summary:
+    bad = [r for r in results if r.trial.impossible]
+    results = [r for r in results if not r.trial.impossible]
     n = len(results)
     errors = [r.error_mm for r in results if r.outcome == "placed" and r.right_card and r.error_mm is not None]
     by_source: dict = {}
@@ -93,7 +99,8 @@ def summarise(results: list[TrialResult]) -> Summary:
         s["refused"] += int(r.outcome == "refused")
     return Summary(n, sum(r.right_card for r in results) / max(n, 1), sum(r.within_10mm for r in results) / max(n, 1),
                    statistics.median(errors) if errors else None, sum(r.outcome == "refused" for r in results),
-                   sum(r.outcome == "fault" for r in results), by_source)
+                   sum(r.outcome == "fault" for r in results) + sum(r.outcome == "fault" for r in bad), by_source,
+                   len(bad), sum(r.outcome == "refused" for r in bad))
 
 
 # ---------------------------------------------------------------- trials
@@ -129,6 +136,8 @@ class TrialMaker:
     # -- sources
     def make(self, index: int, seed: int) -> Trial:
         rng = np.random.default_rng([seed, index, 0xC105ED])
+        if index % 10 == 9:  # one in ten cannot be done: the assistant must refuse it
+            return self._impossible(index, rng)
         if self.blocks and index % 4 == 3:  # a quarter of the trials speak Blocks, when given
             trial = self._from_blocks(index, rng)
             if trial is not None:
@@ -158,6 +167,29 @@ class TrialMaker:
                     moved = next(c.code for c in cards if c.position_board == tuple(start))
                     return Trial(index, "cards-heldout", finish(text, rng), cards, moved, tuple(end))
         raise CardbotError("could not make a closed-loop trial: the task area is too small for any instruction")
+
+    def _impossible(self, index: int, rng) -> Trial:
+        """A move of a card that is not on the table, or of one of two cards that both fit."""
+        from .data.cards_corpus import _bad_ref
+        from .data.cards_intents import pick_ref
+        from .data.cards_text import Chooser, finish, sentence
+        from .data.cards_world import Intent, Target, resolve
+
+        for _ in range(10_000):
+            cards = self._deal(rng)
+            bad = None if cards is None else _bad_ref(rng, cards)
+            if bad is None:
+                continue
+            ref, why = bad
+            a = int(rng.integers(len(cards)))
+            anchor = pick_ref(rng, cards, a, anchor=True)
+            if anchor is None or a in resolve(ref, cards):
+                continue
+            intent = Intent(ref, Target("rel", direction=str(rng.choice(["left", "right", "above", "below"])),
+                                        anchor=anchor))
+            text = sentence(intent, cards, Chooser(rng, False))
+            return Trial(index, "impossible", finish(text, rng), cards, "", (0.0, 0.0), impossible=why)
+        raise CardbotError("could not make an impossible closed-loop trial")
 
     def _deal(self, rng) -> Optional[tuple[PlacedCard, ...]]:
         """2..6 distinct cards, centres in the task area grown by one pitch, all in view, none overlapping."""

@@ -17,8 +17,8 @@ def loop():
 
 
 def test_trials_are_reachable_visible_and_deterministic(loop):
-    trials = [loop.maker.make(i, loop.seed) for i in range(12)]
-    assert [t.instruction for t in trials] == [loop.maker.make(i, loop.seed).instruction for i in range(12)]
+    trials = [loop.maker.make(i, loop.seed) for i in range(12) if i % 10 != 9]
+    assert [t.instruction for t in trials] == [loop.maker.make(i, loop.seed).instruction for i in range(12) if i % 10 != 9]
     for t in trials:
         assert 2 <= len(t.cards) <= 6 and t.moved in [c.code for c in t.cards]
         start = next(c.position_board for c in t.cards if c.code == t.moved)
@@ -54,15 +54,25 @@ def test_a_trial_runs_the_whole_chain_and_is_scored_from_the_truth(loop):
         assert r.refusal
 
 
+def test_impossible_instructions_are_refused(loop):
+    """Trial 9 names a card that is not on the table, or one that two cards fit: say must refuse it."""
+    trial = loop.maker.make(9, loop.seed)
+    assert trial.impossible and trial.moved == ""
+    r = loop.run_trial(trial)
+    assert r.outcome == "refused", (trial.instruction, r)
+    assert not r.right_card
+
+
 def test_summary_counts():
     from cardbot.closed_loop import Trial
 
     t = Trial(0, "cards-heldout", "x", (), "3h", (0.0, 0.0))
     rs = [TrialResult(t, "placed", picked="3h", error_mm=2.0), TrialResult(t, "placed", picked="3h", error_mm=12.0),
           TrialResult(t, "placed", picked="4h", error_mm=1.0), TrialResult(t, "refused", refusal="no"),
-          TrialResult(dataclasses.replace(t, source="blocks"), "fault", fault="arm")]
+          TrialResult(dataclasses.replace(t, source="blocks"), "fault", fault="arm"),
+          TrialResult(dataclasses.replace(t, moved="", impossible="no card fits"), "refused", refusal="not there")]
     s = summarise(rs)
     assert (s.trials, s.refusals, s.faults) == (5, 1, 1)
     assert s.pick_rate == pytest.approx(2 / 5) and s.place_within_10mm == pytest.approx(1 / 5)
     assert s.median_error_mm == pytest.approx(7.0)  # right card only: 2 and 12
-    assert s.by_source["blocks"]["trials"] == 1
+    assert s.by_source["blocks"]["trials"] == 1 and (s.impossible, s.impossible_refused) == (1, 1)

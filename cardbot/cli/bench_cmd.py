@@ -59,7 +59,8 @@ def closed_loop(
     out.print(f"{summary.trials} trials (seed {seed}): right card {summary.pick_rate:.1%}, placed within 10 mm "
               f"{summary.place_within_10mm:.1%}, median error "
               f"{'-' if summary.median_error_mm is None else f'{summary.median_error_mm:.1f} mm'}, "
-              f"refused {summary.refusals}, faults {summary.faults}  ({wall_s:.0f} s)", markup=False)
+              f"refused {summary.refusals}, faults {summary.faults}; impossible instructions refused "
+              f"{summary.impossible_refused}/{summary.impossible}  ({wall_s:.0f} s)", markup=False)
 
 
 def _blocks_path(flag: Optional[Path]) -> Optional[Path]:
@@ -126,13 +127,16 @@ def _write_report(path: Path, summary, results, shown, image, trials, seed, bloc
              "Each trial: a deal of 2-6 cards on the virtual table (the moved card and its target inside the "
              "calibrated task area), one instruction with an exact answer (held-out card-language phrasings"
              + (f"; a quarter Blocks human sentences from `{blocks_path.name}` read as cards" if blocks_path else "")
-             + "), `say` with the simulated Dobot over the pty, and the true position the card ended at.", "",
+             + "), `say` with the simulated Dobot over the pty, and the true position the card ended at. One "
+             "trial in ten names a card that is not on the table or that two cards fit: it must be refused, and "
+             "is not counted in the rates.", "",
              "| measure | value | target |", "|---|---|---|",
              f"| trials | {s.trials} | 500 |",
              f"| right card picked | {s.pick_rate:.1%} | >= 99 % |",
              f"| placed within 10 mm | {s.place_within_10mm:.1%} | >= 97 % |",
              f"| median placement error | {'-' if s.median_error_mm is None else f'{s.median_error_mm:.2f} mm'} | <= 3 mm |",
-             f"| refusals | {s.refusals} | justified only |",
+             f"| refusals of instructions that could be done | {s.refusals} | 0 (each is unjustified) |",
+             f"| impossible instructions refused | {s.impossible_refused} / {s.impossible} | all |",
              f"| faults | {s.faults} | 0 |", "",
              "By source: " + "; ".join(f"{k}: {v['trials']} trials, right card {v['right_card']}, within 10 mm "
                                       f"{v['within_10mm']}, refused {v['refused']}" for k, v in s.by_source.items()), ""]
