@@ -9,9 +9,12 @@ corners_px land exactly on the drawn corners.
 
 from __future__ import annotations
 
+import hashlib
 import math
+import os
 from dataclasses import dataclass
 from functools import lru_cache
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -238,7 +241,48 @@ def _lighting(canvas: np.ndarray, gloss: np.ndarray | None, scene: Scene, cv: _C
 
 @lru_cache(maxsize=6)
 def _table_canvas(table: TableStyle, camera: CameraModel) -> np.ndarray:
-    """The bare table as the camera sees it (before lighting), uint8, read-only; cached."""
+    """The bare table as the camera sees it (before lighting), uint8, read-only; cached in memory
+    and on disk (the data directory's cache/, keyed by the table, the camera and this code), so
+    the first frame of a new process does not rebuild the texture (a third of a second)."""
+    path = _disk_cache_path("table", repr((table, camera)))
+    if path is not None and path.is_file():
+        out = cv2.imread(str(path), cv2.IMREAD_COLOR)
+        if out is not None and out.shape[:2] == _canvas(camera).size[::-1]:
+            out.setflags(write=False)
+            return out
+    out = _build_table_canvas(table, camera)
+    if path is not None:
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_name(path.stem + f".{os.getpid()}.png")
+            if cv2.imwrite(str(tmp), out):
+                os.replace(tmp, path)  # whole or not at all, even with two processes at once
+        except OSError:
+            pass  # a cache that cannot be written only costs time
+    return out
+
+
+@lru_cache(maxsize=1)
+def _code_digest() -> str:
+    """What the cached pixels depend on: the renderer's and the textures' source."""
+    here = Path(__file__).resolve().parent
+    h = hashlib.sha256()
+    for name in ("render.py", "textures.py", "sensor.py", "camera_model.py"):
+        h.update((here / name).read_bytes())
+    return h.hexdigest()[:16]
+
+
+def _disk_cache_path(kind: str, key: str) -> Path | None:
+    try:
+        from cardbot.paths import data_dir
+
+        digest = hashlib.sha256((_code_digest() + key).encode()).hexdigest()[:24]
+        return data_dir() / "cache" / "render" / f"{kind}-{digest}.png"
+    except OSError:
+        return None
+
+
+def _build_table_canvas(table: TableStyle, camera: CameraModel) -> np.ndarray:
     cv = _canvas(camera)
     cw, ch = cv.size
     corners = np.array([[-1, -1], [cw, -1], [cw, ch], [-1, ch]], float)  # the whole (undistorted) canvas
