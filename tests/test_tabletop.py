@@ -342,3 +342,23 @@ def test_occluder_shadow_and_table_edge():
                                        edge_mm=(-400.0, -300.0, 200.0, 300.0), background_bgr=(20, 20, 20)))
     img = render(edged, cam).image_bgr.astype(float)
     assert img[vl, ul].mean() == pytest.approx(150, abs=2) and img[vr, ur].mean() < 40
+
+
+def test_table_canvas_disk_cache_gives_the_same_frame(isolated_home):
+    """The bare table is kept in the data directory: a new process (here: a cleared memory cache)
+    reads it back bit for bit, and a damaged file is rebuilt, not used."""
+    import cardbot.sim.render as R
+
+    cam, scene = default_camera(), random_scene(31, 3, "scatter")
+    R._table_canvas.cache_clear()
+    R._last_optics = None
+    first = render(scene, cam, seed=2).image_bgr
+    files = list((isolated_home / "cache" / "render").glob("table-*.png"))
+    assert len(files) == 1
+    R._table_canvas.cache_clear()
+    R._last_optics = None
+    np.testing.assert_array_equal(render(scene, cam, seed=2).image_bgr, first)
+    files[0].write_bytes(b"not a png")
+    R._table_canvas.cache_clear()
+    R._last_optics = None
+    np.testing.assert_array_equal(render(scene, cam, seed=2).image_bgr, first)
