@@ -6,8 +6,8 @@
 
 The database sits in the data directory (CARDBOT_HOME moves it); each interaction's frame is a
 PNG beside it in frames/<id>.png (its sha256 in the row), model arrays in frames/<id>.npz.
-The schema is a list of named migrations, applied once each, in order, recorded in the
-`migrations` table: append new ones, never edit one that shipped. A locked or read-only
+The schema is a list of named migrations (session_db.py), applied once each, in order, recorded
+in the `migrations` table: append new ones, never edit one that shipped. A locked or read-only
 database raises SessionLogError within the busy timeout; `log_safely` turns that into a
 warning so a failed log never loses the instruction's result. `export_session` writes a small
 self-contained folder (a sessions.db with one session, and its frames) that
@@ -29,59 +29,13 @@ from typing import Any, Sequence
 import numpy as np
 
 from . import __version__
-from .errors import CardbotError
 from .paths import data_dir
+from .session_db import MIGRATIONS, SessionLogError, migrate, read_only_copy, sqlite_error
 
 DB_NAME = "sessions.db"
 FRAMES_DIR = "frames"
 KINDS = ("say", "repl", "replay")
 DEFAULT_TIMEOUT_S = 2.0
-
-# Append only. Each (name, SQL) runs once, in this order, inside one transaction.
-MIGRATIONS: tuple[tuple[str, str], ...] = (
-    ("0001_sessions_and_interactions", """
-        CREATE TABLE sessions (
-            id INTEGER PRIMARY KEY AUTOINCREMENT,
-            started TEXT NOT NULL,
-            kind TEXT NOT NULL CHECK (kind IN ('say', 'repl', 'replay')),
-            cardbot_version TEXT NOT NULL,
-            host TEXT NOT NULL
-        );
-        CREATE TABLE interactions (
-            id INTEGER PRIMARY KEY AUTOINCREMENT,
-            session_id INTEGER NOT NULL REFERENCES sessions(id),
-            time TEXT NOT NULL,
-            instruction TEXT NOT NULL,
-            tokens TEXT NOT NULL,
-            unknown_words TEXT NOT NULL,
-            detections TEXT NOT NULL,
-            frame_path TEXT,
-            frame_sha256 TEXT,
-            model_outputs TEXT,
-            arrays_path TEXT,
-            arrays_sha256 TEXT,
-            pick TEXT,
-            place TEXT,
-            refusal TEXT,
-            plan TEXT,
-            result TEXT,
-            verification_error_mm REAL,
-            weights_path TEXT,
-            weights_sha256 TEXT,
-            calibration_name TEXT,
-            calibration_sha256 TEXT,
-            duration_ms REAL
-        );
-    """),
-    ("0002_interactions_by_session", "CREATE INDEX interactions_by_session ON interactions(session_id, id);"),
-)
-
-
-class SessionLogError(CardbotError):
-    """The session log cannot be opened, read or written (locked, read-only, corrupt)."""
-
-    exit_code = 6
-
 
 @dataclass(frozen=True)
 class InteractionRecord:
@@ -176,7 +130,7 @@ class SessionLog:
         to it (an older file is migrated in memory), for shipped example sessions."""
         path = Path(path) if path is not None else default_log_path()
         if read_only:
-            return cls(_read_only_copy(path, timeout_s, migrations), path, True)
+            return cls(read_only_copy(path, timeout_s, migrations), path, True)
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
         except OSError as e:
@@ -185,13 +139,13 @@ class SessionLog:
         try:
             conn = sqlite3.connect(path, timeout=timeout_s, isolation_level=None)
         except sqlite3.Error as e:
-            raise _error(e, path) from None
+            raise sqlite_error(e, path) from None
         try:
             conn.execute("PRAGMA foreign_keys = ON")
-            _migrate(conn, path, migrations)
+            migrate(conn, path, migrations)
         except sqlite3.Error as e:
             conn.close()
-            raise _error(e, path) from None
+            raise sqlite_error(e, path) from None
         except SessionLogError:
             conn.close()
             raise
@@ -386,7 +340,7 @@ class SessionLog:
         try:
             return self._conn.execute(sql, args)
         except sqlite3.Error as e:
-            raise _error(e, self.path) from None
+            raise sqlite_error(e, self.path) from None
 
     def _query(self, sql: str, args: Sequence = ()) -> list[tuple]:
         return self._execute(sql, args).fetchall()
@@ -413,11 +367,11 @@ class _Transaction:
                 return False
             except sqlite3.Error as e:
                 conn.execute("ROLLBACK")
-                raise _error(e, self.log.path) from None
+                raise sqlite_error(e, self.log.path) from None
         if conn.in_transaction:
             conn.execute("ROLLBACK")
         if isinstance(exc, sqlite3.Error):
-            raise _error(exc, self.log.path) from None
+            raise sqlite_error(exc, self.log.path) from None
         return False
 
 
@@ -454,65 +408,6 @@ def file_sha256(path: Path | str) -> str:
 
 # ---- helpers ----
 
-def _migrate(conn: sqlite3.Connection, path: Path, migrations: Sequence[tuple[str, str]]) -> list[str]:
-    """Apply the migrations not yet applied, each in its own transaction; the names applied."""
-    conn.execute("BEGIN IMMEDIATE")
-    try:
-        conn.execute("CREATE TABLE IF NOT EXISTS migrations (seq INTEGER PRIMARY KEY, name TEXT NOT NULL UNIQUE, "
-                     "applied TEXT NOT NULL)")
-        applied = [r[0] for r in conn.execute("SELECT name FROM migrations ORDER BY seq")]
-        conn.execute("COMMIT")
-    except BaseException:
-        if conn.in_transaction:
-            conn.execute("ROLLBACK")
-        raise
-    names = [name for name, _ in migrations]
-    if applied != names[:len(applied)]:
-        unknown = [a for a in applied if a not in names]
-        if unknown:
-            raise SessionLogError(f"the session log {path} was written by a newer cardbot (migration {unknown[0]!r}); "
-                                  "upgrade cardbot, point CARDBOT_HOME elsewhere or use --no-log")
-        raise SessionLogError(f"the session log {path} has its migrations in an unexpected order ({applied}); "
-                              "move it aside and start a new one")
-    done = []
-    for name, _ in migrations:
-        if not name.replace("_", "").isalnum():
-            raise SessionLogError(f"migration name {name!r} must be letters, digits and underscores")
-    for seq, (name, sql) in enumerate(migrations[len(applied):], start=len(applied) + 1):
-        now = dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds")
-        record = f"INSERT INTO migrations (seq, name, applied) VALUES ({seq}, '{name}', '{now}');"
-        script = f"BEGIN IMMEDIATE;\n{sql}\n{record}\nCOMMIT;"  # one transaction: all of it or none
-        try:
-            conn.executescript(script)
-        except BaseException:
-            if conn.in_transaction:
-                conn.execute("ROLLBACK")
-            raise
-        done.append(name)
-    return done
-
-
-def _read_only_copy(path: Path, timeout_s: float, migrations) -> sqlite3.Connection:
-    """The database copied into memory (never written back), migrated there if it is older."""
-    if not path.is_file():
-        raise SessionLogError(f"the session log {path} does not exist")
-    mem = sqlite3.connect(":memory:", isolation_level=None)
-    try:
-        src = sqlite3.connect(f"{path.resolve().as_uri()}?mode=ro", uri=True, timeout=timeout_s)
-        try:
-            src.backup(mem)
-        finally:
-            src.close()
-        _migrate(mem, path, migrations)
-    except sqlite3.Error as e:
-        mem.close()
-        raise _error(e, path) from None
-    except SessionLogError:
-        mem.close()
-        raise
-    return mem
-
-
 def _record_row(record: InteractionRecord) -> dict[str, Any]:
     if not isinstance(record.instruction, str):
         raise SessionLogError("an interaction's instruction must be text")
@@ -545,16 +440,3 @@ def _npz_bytes(arrays: dict[str, np.ndarray]) -> bytes:
     buf = io.BytesIO()
     np.savez_compressed(buf, **{str(k): np.asarray(v) for k, v in arrays.items()})
     return buf.getvalue()
-
-
-def _error(e: sqlite3.Error, path: Path) -> SessionLogError:
-    """A sqlite error as one line saying what to do."""
-    text = str(e)
-    if "locked" in text or "busy" in text:
-        return SessionLogError(f"the session log {path} is locked by another cardbot; close it or use --no-log")
-    if "readonly" in text or "read-only" in text or "unable to open" in text or "permission" in text.lower():
-        return SessionLogError(f"the session log {path} is read-only or cannot be opened ({text}); fix the "
-                               "permissions of the file and its folder, set CARDBOT_HOME elsewhere, or use --no-log")
-    if "not a database" in text or "malformed" in text:
-        return SessionLogError(f"the session log {path} is corrupt ({text}); move it aside and a new one starts")
-    return SessionLogError(f"the session log {path} failed: {text}; use --no-log to carry on without it")
