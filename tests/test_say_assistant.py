@@ -121,3 +121,28 @@ def test_alarm_at_connect_refuses_before_anything(home, monkeypatch):
     bot.arm = AlarmedArm()
     with pytest.raises(ArmAlarm, match="in alarm"):
         bot.connect_arm()
+
+
+@needs_weights
+def test_camera_gone_mid_run_is_one_clear_error_and_nothing_moves(home, tmp_path):
+    """A folder camera whose images vanish between two instructions (a camera unplugged)."""
+    import cv2
+
+    from cardbot.calibration import virtual_tabletop_calibration_path
+    from cardbot.camera import CameraUnavailable
+    from cardbot.sim.tabletop import random_scene, render
+
+    folder = tmp_path / "frames"
+    folder.mkdir()
+    cam = default_camera()
+    for k in range(2):
+        cv2.imwrite(str(folder / f"{k}.png"), render(random_scene(8, layout="scatter"), cam, seed=k).image_bgr)
+    cfg = AssistantConfig(camera=str(folder), weights=str(WEIGHTS),
+                          calibration=str(virtual_tabletop_calibration_path()))
+    with Assistant(cfg) as bot:
+        first = bot.say(INSTRUCTION)
+        assert first.detections and first.result["moved"] is False
+        for p in folder.iterdir():
+            p.unlink()
+        with pytest.raises(CameraUnavailable, match=str(folder.name)):
+            bot.say(INSTRUCTION)
