@@ -74,3 +74,39 @@ def evaluate_examples(model: LangUNet, vocab: Vocabulary, examples: Sequence[Exa
 
     data, unknown = encode(examples, vocab, model.config.n_identities)
     return evaluate_encoded(model, data), unknown
+
+
+def metrics_json(metrics: dict) -> dict:
+    """The metrics for printing as JSON: an end with no labelled lines (NaN) is null."""
+    end = metrics["end"]
+    has_end = end["ta"] == end["ta"]  # NaN when no line had an end
+    return {**metrics, "end": end if has_end else None}
+
+
+def model_examples(loaded, records) -> tuple[list[Example], int]:
+    """Scene-file records -> Examples in the loaded model's identity channels, the instruction
+    read as the assistant reads it (a Blocks model gets "card" -> "block", "king" -> "13"; a
+    card model the text as typed). Returns (examples, refusal lines skipped)."""
+    from dataclasses import replace
+
+    from .data.scenes import to_examples
+    from .interpret import adapt_instruction, identity_encoding
+    from .training.cards_data import CARD_SIZE_BOARD
+
+    encoding = identity_encoding(loaded.meta, loaded.model.config.n_identities)
+    examples = to_examples(records, CARD_SIZE_BOARD, encoding.vector)
+    examples = [replace(e, instruction=adapt_instruction(e.instruction, encoding, loaded.vocab)) for e in examples]
+    return examples, len(records) - len(examples)
+
+
+def blocks_examples_for(loaded, path) -> list[Example]:
+    """A Blocks file as the loaded model reads it: as is for a Blocks model; for a card model
+    "block" read as "card" and each block on its number channel."""
+    from .data.blocks import load_blocks
+    from .model import card_identity
+
+    if loaded.meta.get("identity_encoding") == card_identity.NAME:
+        from .training.cards_data import blocks_as_card_examples
+
+        return blocks_as_card_examples(path)
+    return load_blocks(path)

@@ -25,6 +25,7 @@ import numpy as np
 from .cards import RANKS, SUIT_NAMES, UNKNOWN, parse_code
 from .errors import BadInput, CardbotError
 from .geometry import table_to_board
+from .model import card_identity
 
 MAX_CHARS = 400  # an instruction longer than this is not an instruction
 DEFAULT_MAX_TOKENS = 60  # the Blocks corpus's longest sentences are about this long
@@ -49,7 +50,8 @@ class InterpretRefusal(CardbotError):
 
 @dataclass(frozen=True)
 class IdentityEncoding:
-    name: str  # "block-rank": a card is block number = its rank number (A=1 .. K=13)
+    name: str  # "block-rank": a card is block number = its rank number (A=1 .. K=13);
+    #           card_identity.NAME: number, suit and colour channels (a model trained on cards)
     n_identities: int  # channels the model expects
 
     def vector(self, code: str) -> tuple[float, ...]:
@@ -60,6 +62,8 @@ class IdentityEncoding:
         if self.name == "block-rank":
             v[RANKS.index(parse_code(code).rank)] = 1.0  # block n = channel n - 1; A is rank index 0
             return tuple(v)
+        if self.name == card_identity.NAME:
+            return card_identity.card_vector(code)  # number, suit and colour channels
         raise InterpretRefusal(f"the model's identity encoding {self.name!r} is not known to this cardbot; "
                                "update cardbot or use other weights")
 
@@ -74,6 +78,9 @@ def identity_encoding(meta: dict, n_identities: int) -> IdentityEncoding:
     if name == "block-rank" and n_identities < len(RANKS):
         raise InterpretRefusal(f"the model has {n_identities} identity channels, too few for 13 ranks; "
                                "use weights trained on Blocks (20 channels) or on cards")
+    if name == card_identity.NAME and n_identities != card_identity.N_IDENTITIES:
+        raise InterpretRefusal(f"the model says {name!r} but has {n_identities} identity channels, not "
+                               f"{card_identity.N_IDENTITIES}; the weights file is inconsistent: retrain it")
     return IdentityEncoding(name, int(n_identities))
 
 
@@ -201,7 +208,7 @@ def object_masses(heat: np.ndarray, centres_x: np.ndarray, centres_y: np.ndarray
 def choose_pick(heat_start: np.ndarray, grid, positions_board: np.ndarray, codes: Sequence[str],
                 encoding: IdentityEncoding, min_mass: float = MIN_PICK_MASS) -> PickChoice:
     """The card the start map points at, or InterpretRefusal saying why there is none."""
-    masses = object_masses(heat_start, grid.centres_x().numpy(), grid.centres_y().numpy(), grid.cell,
+    masses = object_masses(heat_start, grid.centres_x_np(), grid.centres_y_np(), grid.cell,
                            np.asarray(positions_board, dtype=np.float64).reshape(-1, 2))
     if len(masses) == 0:
         raise InterpretRefusal("I don't see any cards on the table; put some in the camera's view")
@@ -250,7 +257,7 @@ def place_point(end_board: Sequence[float], heat_end: np.ndarray, grid, pitch_mm
     point = np.asarray(end_board, dtype=np.float64).reshape(1, 2)  # (1, 2)
     if not np.all(np.isfinite(point)):
         raise InterpretRefusal("the model gave no usable place (not a number); try rephrasing")
-    mass = float(object_masses(heat_end, grid.centres_x().numpy(), grid.centres_y().numpy(), grid.cell, point)[0])
+    mass = float(object_masses(heat_end, grid.centres_x_np(), grid.centres_y_np(), grid.cell, point)[0])
     if mass < min_mass:
         raise InterpretRefusal(f"I am not sure where to put it: the model's place is spread out ({mass:.0%} near "
                                "its best spot); say where more plainly, e.g. \"one space left of the 3\"")

@@ -13,16 +13,21 @@ from .common import err, new_app, out, settings_of
 eval_app = new_app("Score a model on labelled data.")
 
 DEFAULT_BLOCKS_WEIGHTS = "blocks-lang-unet.pt"
+DEFAULT_CARDS_WEIGHTS = "cardbot-lang-unet.pt"
 
 
-def resolve_weights(flag: Optional[Path], settings_weights: str) -> Path:
+def resolve_weights(flag: Optional[Path], settings_weights: str, default: str = DEFAULT_BLOCKS_WEIGHTS) -> Path:
+    """--weights, else the configured weights, else weights/<default>; for card scenes the card
+    model when it is shipped (as the assistant does), else the Blocks model."""
     from ..paths import weights_dir
 
     if flag is not None:
         return flag
     if settings_weights:
         return Path(settings_weights)
-    return weights_dir() / DEFAULT_BLOCKS_WEIGHTS
+    if default == DEFAULT_CARDS_WEIGHTS and not (weights_dir() / default).is_file():
+        default = DEFAULT_BLOCKS_WEIGHTS
+    return weights_dir() / default
 
 
 @eval_app.command("blocks")
@@ -33,10 +38,7 @@ def blocks(
     as_json: Annotated[bool, typer.Option("--json", help="Print JSON for scripts.")] = False,
 ) -> None:
     """Start/end MSE, tolerable accuracy (|dx|, |dy| < 0.05) and mean distance in block lengths."""
-    from rich.table import Table
-
-    from ..data.blocks import load_blocks
-    from ..evaluate import evaluate_examples
+    from ..evaluate import blocks_examples_for, evaluate_examples
     from ..model.checkpoint import load_model
 
     import torch
@@ -44,19 +46,58 @@ def blocks(
     torch.set_num_threads(1)
     path = resolve_weights(weights, settings_of(ctx).weights)
     loaded = load_model(path)
-    examples = load_blocks(file)
+    examples = blocks_examples_for(loaded, file)  # a card model reads "block" as "card"
     metrics, unknown = evaluate_examples(loaded.model, loaded.vocab, examples)
+    _report(metrics, unknown, as_json, f"{file.name}: {metrics['n']} instructions ({path.name})")
+
+
+@eval_app.command("scenes")
+def scenes(
+    ctx: typer.Context,
+    file: Annotated[Path, typer.Argument(help="A JSON-lines scene file (cardbot/data/scenes.py), e.g. from `cardbot data cards`.")],
+    weights: Annotated[Optional[Path], typer.Option("--weights", help="Checkpoint (default: the shipped card model, else the Blocks one).")] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Print JSON for scripts.")] = False,
+) -> None:
+    """The same metrics on card scenes; refusal lines are skipped, selections score the start only."""
+    from ..data.scenes import SceneFileError, read_scenes
+    from ..evaluate import evaluate_examples, model_examples
+    from ..model.checkpoint import load_model
+
+    import torch
+
+    torch.set_num_threads(1)
+    records = read_scenes(file)  # SceneFileError (file:line: what is wrong) before any model loads
+    path = resolve_weights(weights, settings_of(ctx).weights, DEFAULT_CARDS_WEIGHTS)
+    loaded = load_model(path)
+    examples, skipped = model_examples(loaded, records)
+    if not examples:
+        raise SceneFileError(f"{file}: every line is a refusal line; nothing to score (give lines with a start)")
+    if skipped:
+        err.print(f"skipped {skipped} refusal line(s): they have no start or end to score")
+    metrics, unknown = evaluate_examples(loaded.model, loaded.vocab, examples)
+    _report(metrics, unknown, as_json, f"{file.name}: {metrics['n']} instructions ({path.name})")
+
+
+def _report(metrics: dict, unknown: list[str], as_json: bool, title: str) -> None:
+    from rich.table import Table
+
+    from ..evaluate import metrics_json
+
     if unknown:
         err.print(f"{len(unknown)} unknown word(s) became <unk>: {', '.join(sorted(set(unknown))[:12])}"
                   f"{' ...' if len(set(unknown)) > 12 else ''}")
+    shown = metrics_json(metrics)
     if as_json:
-        print(json.dumps(metrics))
+        print(json.dumps(shown))
         return
-    table = Table(title=f"{file.name}: {metrics['n']} instructions ({path.name})")
+    table = Table(title=title)
     for col in ("point", "MSE", "TA", "mean dist (blocks)"):
         table.add_column(col)
     for point in ("start", "end"):
-        m = metrics[point]
+        m = shown[point]
+        if m is None:
+            table.add_row(point, "-", "-", "-")  # no line has an end (selections only)
+            continue
         table.add_row(point, f"{m['mse']:.4f}", f"{m['ta']:.2%}", f"{m['mean_blocks']:.3f}")
     out.print(table)
 

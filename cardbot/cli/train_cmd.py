@@ -78,6 +78,84 @@ def blocks(
                   f"end TA {best['dev']['end']['ta']:.2%}; {result['train_seconds']:.0f} s training; {target}")
 
 
+# the shipped card model's recipe (weights/README.md): the Blocks recipe plus the card channels
+# and learned end offsets; --epochs / --blocks-repeat / --set change it
+CARDS_EPOCHS = 5
+CARDS_BLOCKS_REPEAT = 3
+CARDS_MODEL = {"end_offset": True}
+CARDS_TRAIN = {"warmup_epochs": 0.2, "vocab_min_count": 2}  # an epoch is ~14x a Blocks epoch
+
+
+@train_app.command("cards")
+def cards(
+    data: Annotated[Path, typer.Option("--data", help="Folder written by `cardbot data cards` (train/dev.jsonl).")],
+    blocks_dir: Annotated[Path, typer.Option("--blocks", help="Blocks folder with trainset/devset.json.gz.",
+                                             envvar="CARDBOT_BLOCKS_DIR", show_envvar=True)],
+    epochs: Annotated[Optional[int], typer.Option("--epochs", help=f"Epochs (default {CARDS_EPOCHS}).")] = None,
+    out_path: Annotated[Optional[Path], typer.Option("--out", help="Best-on-dev checkpoint path.")] = None,
+    blocks_repeat: Annotated[int, typer.Option("--blocks-repeat", help="Copies of the Blocks train sentences per epoch.")] = CARDS_BLOCKS_REPEAT,
+    device: Annotated[str, typer.Option("--device", help="cpu or cuda.")] = "cpu",
+    resume: Annotated[bool, typer.Option("--resume", help="Continue from OUT's .last.pt.")] = False,
+    threads: Annotated[int, typer.Option("--threads", help="torch threads per process.")] = 1,
+    seed: Annotated[int, typer.Option("--seed")] = 0,
+    set_: Annotated[list[str], typer.Option("--set", help="Override a recipe field: model.X=, aug.X= or a train field.")] = [],
+) -> None:
+    """Train the card-language model: generated card scenes + Blocks sentences read as cards,
+    selected on the cards dev split + Blocks dev (never on heldout)."""
+    import dataclasses
+
+    from ..data.blocks import file_hash, split_path
+    from ..model import card_identity
+    from ..paths import data_dir
+    from ..training.cards_data import (blocks_as_card_examples, card_examples, cards_split,
+                                       joint_train_set)
+    from ..training.loop import TrainConfig, train
+
+    if device not in ("cpu", "cuda"):
+        raise ConfigError(f"--device {device!r}: use cpu or cuda")
+    model, aug, extra = _overrides(set_)
+    if "n_identities" in model:
+        raise ConfigError("--set model.n_identities: the card channels fix it at "
+                          f"{card_identity.N_IDENTITIES}")
+    base = TrainConfig()
+    try:
+        cfg = dataclasses.replace(base, device=device, threads=threads, seed=seed,
+                                  epochs=epochs if epochs is not None else CARDS_EPOCHS,
+                                  augment=dataclasses.replace(base.augment, **aug),
+                                  model={**base.model, **CARDS_MODEL, **model,
+                                         "n_identities": card_identity.N_IDENTITIES}, **{**CARDS_TRAIN, **extra})
+    except TypeError as e:
+        raise ConfigError(f"--set: {e}; see cardbot/training/loop.py TrainConfig and augment.py") from None
+    card_train_file, card_dev_file = cards_split(data, "train"), cards_split(data, "dev")
+    blocks_train_file, blocks_dev_file = split_path(blocks_dir, "train"), split_path(blocks_dir, "dev")
+    card_train, card_dev = card_examples(card_train_file), card_examples(card_dev_file)
+    blocks_train, blocks_dev = blocks_as_card_examples(blocks_train_file), blocks_as_card_examples(blocks_dev_file)
+    on_cards = data / "blocks-cards-trainset.jsonl"  # Blocks train sentences on card scenes (optional)
+    extra_blocks = card_examples(on_cards) if on_cards.is_file() else []
+    train_ex, flags = joint_train_set(card_train, blocks_train, blocks_repeat, extra_blocks)
+    meta = {"corpus": "cards+blocks", "cards_train_sha256": file_hash(card_train_file),
+            "cards_dev_sha256": file_hash(card_dev_file), "blocks_train_sha256": file_hash(blocks_train_file),
+            "blocks_dev_sha256": file_hash(blocks_dev_file), "n_cards_train": len(card_train),
+            "n_blocks_train": len(blocks_train), "blocks_repeat": blocks_repeat,
+            "n_blocks_on_cards_train": len(extra_blocks),
+            "selection": "best sum of start and end TA on cards dev + Blocks dev (block read as card)"}
+    target = out_path or data_dir() / "runs" / "cardbot-lang-unet.pt"
+    err.print(f"training on {len(card_train)} card scenes + {blocks_repeat} x {len(blocks_train)} Blocks sentences"
+              f" + {len(extra_blocks)} Blocks-on-cards; selecting on {len(card_dev)} cards dev + "
+              f"{len(blocks_dev)} Blocks dev; best -> {target}")
+    result = train(train_ex, card_dev, target, cfg, data_meta=meta, resume=resume, augmentable=flags,
+                   extra_dev={"blocks": blocks_dev}, n_numbers=card_identity.N_NUMBERS,
+                   checkpoint_meta={"identity_encoding": card_identity.NAME})
+    if result["history"]:
+        def total(r: dict) -> float:
+            return sum(d["start"]["ta"] + d["end"]["ta"] for d in (r["dev"], r["dev_blocks"]))
+        best = max(result["history"], key=total)
+        d, b = best["dev"], best["dev_blocks"]
+        out.print(f"best epoch {best['epoch']}: cards dev start TA {d['start']['ta']:.2%}, end TA {d['end']['ta']:.2%}; "
+                  f"Blocks dev start TA {b['start']['ta']:.2%}, end TA {b['end']['ta']:.2%}; "
+                  f"{result['train_seconds']:.0f} s training; {target}")
+
+
 @train_app.command("ensemble")
 def ensemble(
     checkpoints: Annotated[list[Path], typer.Argument(help="Two or more trained checkpoints of one architecture.")],

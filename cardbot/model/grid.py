@@ -8,9 +8,12 @@ Row 0 is the top of the board (largest y), column 0 its left, as the user sees t
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Sequence
+from typing import TYPE_CHECKING, Sequence
 
-import torch
+import numpy as np
+
+if TYPE_CHECKING:  # torch loads only where tensors are made: inference can run on numpy alone
+    import torch
 
 
 @dataclass(frozen=True)
@@ -29,14 +32,26 @@ class Grid:
     origin_x: float = 0.0  # board position of the grid's centre
     origin_y: float = 0.0
 
-    def centres_x(self) -> torch.Tensor:  # (W,) board x of each column's centre
-        return self.origin_x + (torch.arange(self.width) - (self.width - 1) / 2) * self.cell
+    def centres_x(self) -> "torch.Tensor":  # (W,) board x of each column's centre
+        import torch
 
-    def centres_y(self) -> torch.Tensor:  # (H,) board y of each row's centre, row 0 on top
-        return self.origin_y + ((self.height - 1) / 2 - torch.arange(self.height)) * self.cell
+        return torch.from_numpy(self.centres_x_np()).float()
 
-    def cell_of(self, xy_board: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def centres_y(self) -> "torch.Tensor":  # (H,) board y of each row's centre, row 0 on top
+        import torch
+
+        return torch.from_numpy(self.centres_y_np()).float()
+
+    def centres_x_np(self) -> np.ndarray:  # (W,) float32
+        return (self.origin_x + (np.arange(self.width) - (self.width - 1) / 2) * self.cell).astype(np.float32)
+
+    def centres_y_np(self) -> np.ndarray:  # (H,) float32
+        return (self.origin_y + ((self.height - 1) / 2 - np.arange(self.height)) * self.cell).astype(np.float32)
+
+    def cell_of(self, xy_board: "torch.Tensor") -> tuple["torch.Tensor", "torch.Tensor"]:
         """(row, col) of the cell nearest each point, clamped to the grid; xy (..., 2)."""
+        import torch
+
         col = torch.round((xy_board[..., 0] - self.origin_x) / self.cell + (self.width - 1) / 2)
         row = torch.round((self.height - 1) / 2 - (xy_board[..., 1] - self.origin_y) / self.cell)
         return row.clamp(0, self.height - 1).long(), col.clamp(0, self.width - 1).long()
@@ -56,6 +71,8 @@ class SceneTensors:
 
 
 def scene_tensors(scenes: Sequence[Sequence[SceneObject]], n_identities: int) -> SceneTensors:
+    import torch
+
     n_max = max(1, max(len(s) for s in scenes))
     b = len(scenes)
     pos, ident = [[(0.0, 0.0)] * n_max for _ in scenes], [[(0.0,) * n_identities] * n_max for _ in scenes]
@@ -71,8 +88,10 @@ def scene_tensors(scenes: Sequence[Sequence[SceneObject]], n_identities: int) ->
                         torch.tensor(sizes, dtype=torch.float32), torch.tensor(mask))
 
 
-def rasterise(grid: Grid, scene: SceneTensors) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def rasterise(grid: Grid, scene: SceneTensors) -> tuple["torch.Tensor", "torch.Tensor", "torch.Tensor"]:
     """X (B, N_o, H, W), S (B, 1, H, W), F (B, 2, H, W). Objects sharing a cell add up."""
+    import torch
+
     b, n, n_o = scene.identities.shape
     hw = grid.height * grid.width
     row, col = grid.cell_of(scene.positions)  # (B, N) each
@@ -87,3 +106,24 @@ def rasterise(grid: Grid, scene: SceneTensors) -> tuple[torch.Tensor, torch.Tens
     f = torch.zeros(b, 2, hw).scatter_add_(2, flat[:, None, :].expand(b, 2, n), offset.transpose(1, 2))
     shape = (grid.height, grid.width)
     return x.view(b, n_o, *shape), s.view(b, 1, *shape), f.view(b, 2, *shape)
+
+
+def rasterise_np(grid: Grid, objects: Sequence[SceneObject], n_identities: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One scene as rasterise() makes it, in numpy float32: X (N_o, H, W), S (1, H, W), F (2, H, W)."""
+    x = np.zeros((n_identities, grid.height, grid.width), np.float32)
+    s = np.zeros((1, grid.height, grid.width), np.float32)
+    f = np.zeros((2, grid.height, grid.width), np.float32)
+    cx, cy = grid.centres_x_np(), grid.centres_y_np()
+    for j, o in enumerate(objects):
+        if len(o.identity) != n_identities:
+            raise ValueError(f"object {o.label or j} has {len(o.identity)} identity channels, "
+                             f"the model expects {n_identities}")
+        px, py = np.float32(o.position_board[0]), np.float32(o.position_board[1])
+        col = int(np.clip(np.round((px - grid.origin_x) / grid.cell + (grid.width - 1) / 2), 0, grid.width - 1))
+        row = int(np.clip(np.round((grid.height - 1) / 2 - (py - grid.origin_y) / grid.cell), 0, grid.height - 1))
+        x[:, row, col] += np.asarray(o.identity, np.float32)
+        s[0, row, col] += np.float32(o.size)
+        half = np.float32(grid.cell / 2)
+        f[0, row, col] += np.clip((px - cx[col]) / half, -1, 1)
+        f[1, row, col] += np.clip((py - cy[row]) / half, -1, 1)
+    return x, s, f

@@ -13,61 +13,15 @@ Differences from the paper are config flags; the paper's version is
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, fields
 from typing import NamedTuple
 
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from .grid import Grid
+from .config import LangUNetConfig
 
-
-@dataclass(frozen=True)
-class LangUNetConfig:
-    vocab_size: int = 1000  # token ids 0 (pad) .. vocab_size-1
-    n_identities: int = 20  # N_o: identity channels in X (20 block numbers)
-    grid_width: int = 13  # grid the scene is rasterised on (see model/grid.py)
-    grid_height: int = 13
-    grid_cell: float = 1.0 / 6.0  # board units per cell
-    embed_dim: int = 64  # D, token embedding size
-    lstm_hidden: int = 64  # per direction
-    lstm_layers: int = 2
-    heads: int = 6  # attention heads: start object, anchor object, the rest for the relation (paper: 4)
-    attn_kernel: int = 3  # width of the Conv1d that scores tokens
-    channels: int = 32  # U-Net width (the paper: 128; 32 keeps an epoch ~20 s on one CPU core)
-    depth: int = 4  # down (and up) steps
-    kernel: int = 5
-    dropout: float = 0.2  # on token embeddings and between LSTM layers
-    # --- differences from the paper (each measured; see weights/README.md) ---
-    offset_channels: bool = True  # add the sub-cell offset (2 channels) to V
-    refine: str = "exact"  # soft-argmax over: "none" cell centres (paper) | "exact" centres
-    #                        moved by each object's sub-cell offset | "learned" predicted offsets
-    full_res_head: bool = True  # a Conv5x5 at full resolution on [up; U1; U2; S; F] before Conv1x1
-    decode: str = "argmax"  # points at inference: "softargmax" (paper) | "argmax": the peak cell's
-    #                         point, which does not average two candidate places (training always
-    #                         uses the soft-argmax, it is differentiable)
-    tta_mirror: bool = False  # at inference, average the log heat maps over the scene mirrored in
-    #                           x, y and both (direction words swapped by the swap_x/swap_y tables)
-    gated_anchor: int = 16  # K extra channels U2 * g_k, g = Linear([e_3; e_4; ...]) (0 = the paper): the
-    #                        anchor map weighted by the relation, so a convolution can shift it
-    #                        "one pitch left" directly instead of learning that gating itself
-    relation_source: str = "embeddings"  # heads 3, 4 sum token "embeddings" (paper) or BiLSTM
-    #                                      outputs ("lstm": context, e.g. "two" in "two spaces left")
-
-    def grid(self) -> Grid:
-        return Grid(self.grid_width, self.grid_height, self.grid_cell)
-
-    def to_dict(self) -> dict:
-        return asdict(self)
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "LangUNetConfig":
-        known = {f.name for f in fields(cls)}
-        unknown = set(d) - known
-        if unknown:
-            raise ValueError(f"unknown model config field(s): {', '.join(sorted(unknown))}")
-        return cls(**d)
+__all__ = ["LangUNet", "LangUNetConfig", "LangUNetEnsemble", "LangUNetOutput"]
 
 
 class LangUNetOutput(NamedTuple):
@@ -77,6 +31,8 @@ class LangUNetOutput(NamedTuple):
     heat_start: torch.Tensor  # (B, H, W) spatial softmax of the start map
     heat_end: torch.Tensor  # (B, H, W)
     logits: torch.Tensor  # (B, 2, H, W) before the softmax (for an optional cell loss)
+    end_coords: torch.Tensor | None = None  # (B, 2, H, W) the board point each cell stands for in the
+    #                                         end map (for a loss on the label's cell)
 
 
 class InstructionEncoder(nn.Module):
@@ -155,7 +111,7 @@ class LangUNet(nn.Module):
         self.gate = nn.Linear((c.heads - 2) * rel_dim, c.gated_anchor) if c.gated_anchor else None
         self.head_conv = (nn.Conv2d(c.channels + n_local, c.channels, c.kernel, padding=c.kernel // 2)
                           if c.full_res_head else None)
-        n_out = 2 + (4 if c.refine == "learned" else 0)
+        n_out = 2 + (4 if c.refine == "learned" else 0) + (2 if c.end_offset else 0)
         self.out = nn.Conv2d(c.channels + (0 if c.full_res_head else n_local), n_out, 1)
         grid = c.grid()
         cy, cx = torch.meshgrid(grid.centres_y(), grid.centres_x(), indexing="ij")  # (H, W) each
@@ -189,7 +145,8 @@ class LangUNet(nn.Module):
             peak = prob.argmax(-1)  # (B, 2)
             points = torch.gather(coords, 3, peak[:, :, None, None].expand(b, 2, 2, 1))[..., 0]  # (B, 2, 2)
         heat = prob.view(b, 2, h, w)
-        return LangUNetOutput(points[:, 0], points[:, 1], attn, heat[:, 0], heat[:, 1], logits)
+        return LangUNetOutput(points[:, 0], points[:, 1], attn, heat[:, 0], heat[:, 1], logits,
+                              coords[:, 1].reshape(b, 2, h, w))
 
     def _maps(self, tokens, token_mask, x, s, f) -> tuple[torch.Tensor, torch.Tensor]:
         c = self.config
@@ -238,11 +195,15 @@ class LangUNet(nn.Module):
         half = self.config.grid_cell / 2
         base = self.centres[None, None].expand(b, 2, -1, -1, -1)  # (B, 2, 2, H, W)
         if self.config.refine == "exact":
-            return base + (f * half)[:, None]  # an occupied cell stands for its object's centre
-        if self.config.refine == "learned":
-            delta = torch.tanh(o[:, 2:6]).view(b, 2, 2, *o.shape[-2:]) * half
-            return base + delta
-        return base
+            coords = base + (f * half)[:, None]  # an occupied cell stands for its object's centre
+        elif self.config.refine == "learned":
+            coords = base + torch.tanh(o[:, 2:6]).view(b, 2, 2, *o.shape[-2:]) * half
+        else:
+            coords = base
+        if self.config.end_offset:  # the last two maps: where in its cell the end point lies
+            end = base[:, 1] + torch.tanh(o[:, -2:]) * half  # (B, 2, H, W)
+            coords = torch.stack([coords[:, 0], end], 1)
+        return coords
 
 
 class LangUNetEnsemble(nn.Module):

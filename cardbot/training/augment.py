@@ -7,6 +7,10 @@
 - translate: shift the scene and both labels by whole board pitches (1/6), keeping everything
   on the board, for sentences that name no absolute place (edge, centre, table, ...).
 - word_dropout: replace tokens by <unk> (a regulariser, not label-exact but label-neutral).
+
+Examples a batch marks not `augmentable` (generated card scenes, whose many phrasings the mirror
+tables do not cover) pass through renumber, mirror and translate unchanged; the random draws are
+the same either way, so a run's other examples see the same augmentation.
 """
 
 from __future__ import annotations
@@ -64,9 +68,14 @@ _ABSOLUTE = ["edge", "edges", "center", "centre", "centered", "centred", "middle
 
 
 class Augmenter:
-    def __init__(self, vocab: Vocabulary, n_identities: int, config: AugmentConfig):
+    def __init__(self, vocab: Vocabulary, n_identities: int, config: AugmentConfig, n_numbers: int | None = None):
+        """n_numbers: the leading identity channels that are object numbers (renumbered); the
+        rest (a card model's suit and colour channels) are never permuted. Default: all."""
         self.config = config
-        self.n = n_identities
+        self.n = n_identities if n_numbers is None else n_numbers
+        if not 1 <= self.n <= n_identities:
+            raise ValueError(f"n_numbers must be in 1..{n_identities}, not {n_numbers}")
+        self.n_identities = n_identities
         self.swap_x = swap_table(vocab, _SWAP_X)
         self.swap_y = swap_table(vocab, _SWAP_Y)
         self.absolute = torch.zeros(len(vocab), dtype=torch.bool)  # (V,)
@@ -75,8 +84,8 @@ class Augmenter:
                 self.absolute[vocab.id(w)] = True
         # token id <-> object number (1..N_o); -1 where the token is not such a number
         self.number_of = torch.full((len(vocab),), -1, dtype=torch.long)
-        self.id_of = torch.ones(n_identities + 1, dtype=torch.long)
-        for k in range(1, n_identities + 1):
+        self.id_of = torch.ones(self.n + 1, dtype=torch.long)
+        for k in range(1, self.n + 1):
             if str(k) in vocab:
                 self.number_of[vocab.id(str(k))] = k
                 self.id_of[k] = vocab.id(str(k))
@@ -86,18 +95,23 @@ class Augmenter:
         tokens, scene = batch.tokens.clone(), batch.scene
         pos, ident = scene.positions.clone(), scene.identities
         start, end = batch.start.clone(), batch.end.clone()
+        may = torch.ones(b, dtype=torch.bool) if batch.augmentable is None else batch.augmentable  # (B,)
         if c.renumber:
-            perm = torch.argsort(torch.rand(b, self.n, generator=gen), 1)  # (B, N_o): number k+1 -> perm[k]+1
+            perm = torch.argsort(torch.rand(b, self.n, generator=gen), 1)  # (B, n): number k+1 -> perm[k]+1
+            perm = torch.where(may[:, None], perm, torch.arange(self.n).expand(b, -1))  # others keep numbers
             inv = torch.argsort(perm, 1)
+            if self.n < self.n_identities:  # channels past the numbers stay where they are
+                rest = torch.arange(self.n, self.n_identities).expand(b, -1)
+                inv = torch.cat([inv, rest], 1)  # (B, N_o)
             ident = torch.gather(ident, 2, inv[:, None, :].expand_as(ident))  # new channel j <- old inv[j]
             num = self.number_of[tokens]  # (B, T)
-            hit = batch.refs & (num > 0)
+            hit = batch.refs & (num > 0) & may[:, None]
             new_num = torch.gather(perm, 1, (num - 1).clamp(min=0)) + 1  # (B, T)
             tokens = torch.where(hit, self.id_of[new_num], tokens)
         for axis, enabled, table in ((0, c.mirror_x, self.swap_x), (1, c.mirror_y, self.swap_y)):
             if not enabled:
                 continue
-            flip = torch.rand(b, generator=gen) < 0.5  # (B,)
+            flip = (torch.rand(b, generator=gen) < 0.5) & may  # (B,)
             sign = 1.0 - 2.0 * flip.float()  # (B,)
             pos[..., axis] *= sign[:, None]
             start[:, axis] *= sign
@@ -105,14 +119,15 @@ class Augmenter:
             tokens = torch.where(flip[:, None], table[tokens], tokens)
         if c.translate:
             shift = self._shifts(pos, scene.mask, start, end, batch.has_end, gen)  # (B, 2)
-            shift = shift * (~self.absolute[tokens].any(1))[:, None]  # absolute sentences stay put
+            shift = shift * ((~self.absolute[tokens].any(1)) & may)[:, None]  # absolute sentences stay put
             pos = pos + shift[:, None, :]
             start, end = start + shift, end + shift * batch.has_end[:, None]
         if c.word_dropout > 0:
             drop = (torch.rand(tokens.shape, generator=gen) < c.word_dropout) & batch.token_mask
             tokens = torch.where(drop, torch.ones_like(tokens), tokens)
         return EncodedSet(tokens, batch.token_mask, batch.refs,
-                          SceneTensors(pos, ident, scene.sizes, scene.mask), start, end, batch.has_end)
+                          SceneTensors(pos, ident, scene.sizes, scene.mask), start, end, batch.has_end,
+                          batch.augmentable)
 
     def _shifts(self, pos, mask, start, end, has_end, gen) -> torch.Tensor:
         """A random whole-step shift per scene keeping objects and labels inside [-1, 1]: (B, 2)."""

@@ -21,6 +21,7 @@ class EncodedSet:
     start: torch.Tensor  # (N, 2) board units
     end: torch.Tensor  # (N, 2) board units (0 where has_end is False)
     has_end: torch.Tensor  # (N,) bool
+    augmentable: torch.Tensor | None = None  # (N,) bool: renumber/mirror/translate may touch it (None: all)
 
     def __len__(self) -> int:
         return self.tokens.shape[0]
@@ -29,7 +30,8 @@ class EncodedSet:
         s = self.scene
         return EncodedSet(self.tokens[idx], self.token_mask[idx], self.refs[idx],
                           SceneTensors(s.positions[idx], s.identities[idx], s.sizes[idx], s.mask[idx]),
-                          self.start[idx], self.end[idx], self.has_end[idx])
+                          self.start[idx], self.end[idx], self.has_end[idx],
+                          None if self.augmentable is None else self.augmentable[idx])
 
 
 def encode_tokens(texts: Sequence[str], vocab: Vocabulary) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, list[str]]:
@@ -50,10 +52,18 @@ def encode_tokens(texts: Sequence[str], vocab: Vocabulary) -> tuple[torch.Tensor
     return ids, mask, refs, unknown
 
 
-def encode(examples: Sequence[Example], vocab: Vocabulary, n_identities: int) -> tuple[EncodedSet, list[str]]:
+def encode(examples: Sequence[Example], vocab: Vocabulary, n_identities: int,
+           augmentable: Sequence[bool] | None = None) -> tuple[EncodedSet, list[str]]:
+    """`augmentable` (one per example, default all): which examples the augmenter may change;
+    generated card scenes are not (their sentences use words the mirror tables do not know)."""
     tokens, mask, refs, unknown = encode_tokens([e.instruction for e in examples], vocab)
     scene = scene_tensors([e.objects for e in examples], n_identities)
     start = torch.tensor([e.start_board for e in examples], dtype=torch.float32)
     has_end = torch.tensor([e.end_board is not None for e in examples])
     end = torch.tensor([e.end_board or (0.0, 0.0) for e in examples], dtype=torch.float32)
-    return EncodedSet(tokens, mask, refs, scene, start, end, has_end), unknown
+    aug = None
+    if augmentable is not None:
+        if len(augmentable) != len(examples):
+            raise ValueError(f"augmentable has {len(augmentable)} flags for {len(examples)} examples")
+        aug = torch.tensor(list(augmentable), dtype=torch.bool)
+    return EncodedSet(tokens, mask, refs, scene, start, end, has_end, aug), unknown

@@ -38,6 +38,7 @@ class TrainConfig:
     ce_weight: float = 1.0  # weight of a cross-entropy on the label's cell (0 = the paper: MAE only)
     grad_clip: float = 5.0
     seed: int = 0
+    vocab_min_count: int = 1  # words seen fewer times in train read as <unk> (2: typos train <unk>)
     threads: int = 1  # torch threads per process
     device: str = "cpu"
     augment: AugmentConfig = field(default_factory=AugmentConfig)
@@ -55,9 +56,9 @@ def paths_for(out: Path) -> tuple[Path, Path, Path]:
     return out, out.with_name(stem + ".last.pt"), out.with_name(stem + ".log.jsonl")
 
 
-def build_vocab(train: Sequence[Example], n_identities: int) -> Vocabulary:
+def build_vocab(train: Sequence[Example], n_identities: int, min_count: int = 1) -> Vocabulary:
     # every object number is always a word, so renumbering never produces <unk>
-    return Vocabulary.build(([t.text for t in tokenize(e.instruction)] for e in train),
+    return Vocabulary.build(([t.text for t in tokenize(e.instruction)] for e in train), min_count=min_count,
                             always=[str(k) for k in range(0, max(n_identities, 40) + 1)])
 
 
@@ -77,6 +78,10 @@ def loss_fn(out: LangUNetOutput, batch: EncodedSet, model: LangUNet, ce_weight: 
         ce_s = F.cross_entropy(logits[:, 0], cells[0], reduction="none")
         ce_e = F.cross_entropy(logits[:, 1], cells[1], reduction="none") * has_end
         loss = loss + ce_weight * (ce_s.sum() + ce_e.sum()) / b
+        if model.config.end_offset and out.end_coords is not None:
+            # the label's own cell must point at the label: trains the sub-cell offset directly
+            at = out.end_coords.reshape(b, 2, -1).gather(2, cells[1][:, None, None].expand(b, 2, 1))[..., 0]  # (B, 2)
+            loss = loss + ce_weight * ((at - batch.end).abs().sum(1) * has_end).sum() / b
     return loss
 
 
@@ -89,14 +94,23 @@ def _lr_at(cfg: TrainConfig, step: float, total: float) -> float:
     return cfg.lr * 0.5 * (1 + math.cos(math.pi * min(1.0, (step - warm) / max(1.0, total - warm))))
 
 
-def _score(m: dict) -> float:
-    return m["start"]["ta"] + m["end"]["ta"]  # select on both points, as Table I reports both
+def _score(m: dict, extra: dict | None = None) -> float:
+    """Select on both points, as Table I reports both; with extra dev sets, on all of them."""
+    sets = [m, *(extra or {}).values()]
+    return sum(d["start"]["ta"] + (d["end"]["ta"] if d["end"]["ta"] == d["end"]["ta"] else 0.0) for d in sets)
 
 
 def train(train_examples: Sequence[Example], dev_examples: Sequence[Example], out: Path,
           cfg: TrainConfig, data_meta: dict | None = None, resume: bool = False,
-          on_epoch: Callable[[dict], None] | None = None, progress: bool = True) -> dict:
-    """Train, keep the best-on-dev checkpoint at `out` and the resumable state next to it."""
+          on_epoch: Callable[[dict], None] | None = None, progress: bool = True,
+          augmentable: Sequence[bool] | None = None, extra_dev: dict[str, Sequence[Example]] | None = None,
+          n_numbers: int | None = None, checkpoint_meta: dict | None = None) -> dict:
+    """Train, keep the best-on-dev checkpoint at `out` and the resumable state next to it.
+
+    augmentable: per train example, whether the augmenter may change it (default all).
+    extra_dev: more dev sets ({"blocks": [...]}); the best epoch maximises the TA sum over all.
+    n_numbers: identity channels that are object numbers (renumbered); default all.
+    checkpoint_meta: top-level checkpoint keys (e.g. {"identity_encoding": ...})."""
     world, rank = int(os.environ.get("WORLD_SIZE", "1")), int(os.environ.get("RANK", "0"))
     if world > 1 and not dist.is_initialized():
         dist.init_process_group("nccl" if cfg.device == "cuda" else "gloo")
@@ -111,13 +125,15 @@ def train(train_examples: Sequence[Example], dev_examples: Sequence[Example], ou
     state = read_checkpoint(last_path) if resume else None
     torch.manual_seed(cfg.seed)
     base = LangUNetConfig(**cfg.model)
-    vocab = Vocabulary(tuple(state["vocabulary"])) if state else build_vocab(train_examples, base.n_identities)
+    vocab = Vocabulary(tuple(state["vocabulary"])) if state else build_vocab(train_examples, base.n_identities,
+                                                                                    cfg.vocab_min_count)
     mcfg = LangUNetConfig.from_dict(state["model_config"]) if state else LangUNetConfig(
         **{**cfg.model, "vocab_size": len(vocab)})
     model = LangUNet(mcfg).to(device)
-    train_set, unknown_train = encode(train_examples, vocab, mcfg.n_identities)
+    train_set, unknown_train = encode(train_examples, vocab, mcfg.n_identities, augmentable)
     dev_set, unknown_dev = encode(dev_examples, vocab, mcfg.n_identities)
-    augment = Augmenter(vocab, mcfg.n_identities, cfg.augment)
+    extra_sets = {name: encode(ex, vocab, mcfg.n_identities)[0] for name, ex in (extra_dev or {}).items()}
+    augment = Augmenter(vocab, mcfg.n_identities, cfg.augment, n_numbers)
     with torch.no_grad():  # the mirror tables travel with the weights (for tta_mirror)
         model.swap_x.copy_(augment.swap_x)
         model.swap_y.copy_(augment.swap_y)
@@ -138,7 +154,8 @@ def train(train_examples: Sequence[Example], dev_examples: Sequence[Example], ou
     total_steps = steps_per_epoch * cfg.epochs
     meta = {"data": {**(data_meta or {}), "n_train": len(train_set), "n_dev": len(dev_set),
                      "unknown_dev_words": sorted(set(unknown_dev))[:50]},
-            "train_config": cfg.to_dict(), "git_commit": git_commit(), "world_size": world}
+            "train_config": cfg.to_dict(), "git_commit": git_commit(), "world_size": world,
+            **(checkpoint_meta or {})}
     grid = mcfg.grid()
     bar = _Progress(progress and rank == 0, cfg.epochs, epoch0)
     try:
@@ -165,13 +182,18 @@ def train(train_examples: Sequence[Example], dev_examples: Sequence[Example], ou
             row = {"epoch": epoch + 1, "loss": total / steps_per_epoch}
             if rank == 0:
                 row["dev"] = evaluate_encoded(model, dev_set)
+                for name, dset in extra_sets.items():
+                    row["dev_" + name] = evaluate_encoded(model, dset)
             seconds += time.time() - t0  # training and the dev evaluation, not the saving
             row["seconds"] = round(seconds, 1)
             if rank == 0:
-                improved = _score(row["dev"]) > best
+                extra_rows = {k[4:]: v for k, v in row.items() if k.startswith("dev_")}
+                score = _score(row["dev"], extra_rows)
+                improved = score > best
                 if improved:
-                    best = _score(row["dev"])
-                    save_checkpoint(make_checkpoint(model, vocab, **meta, dev_metrics=row["dev"], epoch=epoch + 1,
+                    best = score
+                    extra_metrics = {"extra_dev_metrics": extra_rows} if extra_rows else {}
+                    save_checkpoint(make_checkpoint(model, vocab, **meta, **extra_metrics, dev_metrics=row["dev"], epoch=epoch + 1,
                                                     train_seconds=round(seconds, 1), created=_now()), best_path)
                 history.append(row)
                 save_checkpoint(make_checkpoint(model, vocab, **meta, dev_metrics=row["dev"], epoch=epoch + 1,
@@ -195,7 +217,7 @@ def _to(b: EncodedSet, device: torch.device) -> EncodedSet:
     if device.type == "cpu":
         return b
     return EncodedSet(b.tokens.to(device), b.token_mask.to(device), b.refs.to(device), b.scene,
-                      b.start.to(device), b.end.to(device), b.has_end.to(device))
+                      b.start.to(device), b.end.to(device), b.has_end.to(device), b.augmentable)
 
 
 def _now() -> str:
@@ -230,6 +252,9 @@ class _Progress:
             return
         d = row["dev"]
         dev = f"dev TA start {d['start']['ta']:.1%} end {d['end']['ta']:.1%}"
+        for name in (k for k in row if k.startswith("dev_")):
+            e = row[name]
+            dev += f"; {name[4:]} start {e['start']['ta']:.1%} end {e['end']['ta']:.1%}"
         self.p.update(self.task, advance=1, dev=dev)
         self.err.print(f"epoch {row['epoch']}: loss {row['loss']:.4f}, {dev}, "
                        f"end MSE {d['end']['mse']:.4f}{' (best, saved)' if improved else ''} [{row['seconds']:.0f}s]")

@@ -1,0 +1,61 @@
+"""Lang-UNet's configuration: what a checkpoint says the network is (no torch needed to read it).
+
+The network itself is model/lang_unet.py (torch, for training and evaluation) and
+model/np_lang_unet.py (numpy, for the assistant's inference).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields
+
+from .grid import Grid
+
+
+@dataclass(frozen=True)
+class LangUNetConfig:
+    vocab_size: int = 1000  # token ids 0 (pad) .. vocab_size-1
+    n_identities: int = 20  # N_o: identity channels in X (20 block numbers)
+    grid_width: int = 13  # grid the scene is rasterised on (see model/grid.py)
+    grid_height: int = 13
+    grid_cell: float = 1.0 / 6.0  # board units per cell
+    embed_dim: int = 64  # D, token embedding size
+    lstm_hidden: int = 64  # per direction
+    lstm_layers: int = 2
+    heads: int = 6  # attention heads: start object, anchor object, the rest for the relation (paper: 4)
+    attn_kernel: int = 3  # width of the Conv1d that scores tokens
+    channels: int = 32  # U-Net width (the paper: 128; 32 keeps an epoch ~20 s on one CPU core)
+    depth: int = 4  # down (and up) steps
+    kernel: int = 5
+    dropout: float = 0.2  # on token embeddings and between LSTM layers
+    # --- differences from the paper (each measured; see weights/README.md) ---
+    offset_channels: bool = True  # add the sub-cell offset (2 channels) to V
+    refine: str = "exact"  # soft-argmax over: "none" cell centres (paper) | "exact" centres
+    #                        moved by each object's sub-cell offset | "learned" predicted offsets
+    full_res_head: bool = True  # a Conv5x5 at full resolution on [up; U1; U2; S; F] before Conv1x1
+    decode: str = "argmax"  # points at inference: "softargmax" (paper) | "argmax": the peak cell's
+    #                         point, which does not average two candidate places (training always
+    #                         uses the soft-argmax, it is differentiable)
+    tta_mirror: bool = False  # at inference, average the log heat maps over the scene mirrored in
+    #                           x, y and both (direction words swapped by the swap_x/swap_y tables)
+    gated_anchor: int = 16  # K extra channels U2 * g_k, g = Linear([e_3; e_4; ...]) (0 = the paper): the
+    #                        anchor map weighted by the relation, so a convolution can shift it
+    #                        "one pitch left" directly instead of learning that gating itself
+    relation_source: str = "embeddings"  # heads 3, 4 sum token "embeddings" (paper) or BiLSTM
+    #                                      outputs ("lstm": context, e.g. "two" in "two spaces left")
+    end_offset: bool = False  # the end map predicts a sub-cell offset per cell (2 more output maps):
+    #                          a card world's ends (anchor + one pitch) lie off the cell lattice, up to
+    #                          half a cell (0.083) from a cell centre, more than the TA tolerance (0.05)
+
+    def grid(self) -> Grid:
+        return Grid(self.grid_width, self.grid_height, self.grid_cell)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "LangUNetConfig":
+        known = {f.name for f in fields(cls)}
+        unknown = set(d) - known
+        if unknown:
+            raise ValueError(f"unknown model config field(s): {', '.join(sorted(unknown))}")
+        return cls(**d)
