@@ -178,14 +178,9 @@ class Assistant:
     # ---- opening ----
     def open(self) -> "Assistant":
         """Load weights and calibration first (they fail fast, nothing moved), then camera and arm."""
-        import torch
-
         from .camera import open_source
-        from .model.checkpoint import load_model
 
-        torch.set_num_threads(1)  # one instruction: thread start-up costs more than it gains
-        self.loaded = load_model(self.config.weights_path)
-        self.encoding = ip.identity_encoding(self.loaded.meta, self.loaded.model.config.n_identities)
+        self._load_weights()
         self.notes.append(f"weights: {self.config.weights_path}")
         seed = parse_sim_seed(self.config.camera)
         w, h = self.config.frame_size_px
@@ -206,18 +201,23 @@ class Assistant:
     def open_offline(self, calibration: Calibration, source) -> "Assistant":
         """Model and arm with a given calibration and frame source (no camera is opened): for
         re-running logged frames, as `cardbot replay` does. Weights fail fast, as in open()."""
-        import torch
-
-        from .model.checkpoint import load_model
-
-        torch.set_num_threads(1)
-        self.loaded = load_model(self.config.weights_path)
-        self.encoding = ip.identity_encoding(self.loaded.meta, self.loaded.model.config.n_identities)
+        self._load_weights()
         self.notes.append(f"weights: {self.config.weights_path}")
         self.calibration, self.source = calibration, source
         self.notes.append(f"calibration: {calibration.summary()}")
         self.arm = self._make_arm()
         return self
+
+    def _load_weights(self) -> None:
+        """The model, on numpy when it can run there (no torch import: a faster start), else torch."""
+        from .model.runtime import NumpyModel, load_inference
+
+        self.loaded = load_inference(self.config.weights_path)
+        if not isinstance(self.loaded.model, NumpyModel):
+            import torch
+
+            torch.set_num_threads(1)  # one instruction: thread start-up costs more than it gains
+        self.encoding = ip.identity_encoding(self.loaded.meta, self.loaded.model.config.n_identities)
 
     def _make_arm(self):
         from .arm import make_arm
@@ -273,7 +273,7 @@ class Assistant:
 
     def predict(self, reading: Reading, detections: tuple) -> ModelOutput:
         from .model.grid import SceneObject
-        from .model.predict import predict
+        from .model.runtime import predict
 
         cal = self.calibration
         centers_mm = np.array([d.center_mm for d in detections], dtype=np.float64).reshape(-1, 2)  # (N, 2)
@@ -282,8 +282,7 @@ class Assistant:
         objects = [SceneObject((float(x), float(y)), self.encoding.vector(d.card), size, d.card)
                    for d, (x, y) in zip(detections, positions)]
         p = predict(self.loaded, reading.read_as, objects)
-        return ModelOutput(p.start_board, p.end_board, p.attention.numpy(), p.heat_start.numpy(),
-                           p.heat_end.numpy(), positions)
+        return ModelOutput(p.start_board, p.end_board, p.attention, p.heat_start, p.heat_end, positions)
 
     def interpret(self, out: ModelOutput, detections: tuple) -> tuple[Pick, Place]:
         grid = self.loaded.model.config.grid()

@@ -17,7 +17,7 @@ import numpy as np
 from rich.table import Table
 from rich.text import Text
 
-from .model.predict import head_names
+from .model.runtime import head_names
 from .planner import card_name
 
 HEAD_STYLES = ("bold green", "bold magenta", "bold cyan", "bold yellow", "bold blue", "bold red")  # start, anchor, relations

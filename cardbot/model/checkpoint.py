@@ -13,12 +13,15 @@ import subprocess
 from dataclasses import dataclass
 from pathlib import Path
 
-import torch
+from typing import TYPE_CHECKING
 
 from ..errors import CardbotError
 from ..language import Vocabulary
 from ..paths import PROJECT_ROOT
-from .lang_unet import LangUNet, LangUNetConfig, LangUNetEnsemble
+from .config import LangUNetConfig
+
+if TYPE_CHECKING:  # torch loads only where a torch model is made (model/runtime.py runs without it)
+    from .lang_unet import LangUNet, LangUNetEnsemble
 
 FORMAT = "cardbot-lang-unet"
 VERSION = 1
@@ -33,7 +36,7 @@ class WeightsError(CardbotError):
 
 @dataclass(frozen=True)
 class LoadedModel:
-    model: LangUNet | LangUNetEnsemble  # in eval mode; both take and return the same tensors
+    model: "LangUNet | LangUNetEnsemble"  # in eval mode (or runtime.NumpyModel, for inference)
     vocab: Vocabulary
     meta: dict  # everything in the file except the tensors
 
@@ -48,7 +51,9 @@ def git_commit() -> str:
     return r.stdout.strip() if r.returncode == 0 and r.stdout.strip() else "unknown"
 
 
-def make_checkpoint(model: LangUNet | LangUNetEnsemble, vocab: Vocabulary, **meta) -> dict:
+def make_checkpoint(model: "LangUNet | LangUNetEnsemble", vocab: Vocabulary, **meta) -> dict:
+    from .lang_unet import LangUNetEnsemble
+
     c = model.config
     members = len(model.members) if isinstance(model, LangUNetEnsemble) else 1
     return {"format": FORMAT, "version": VERSION, "model_config": c.to_dict(), "members": members,
@@ -60,6 +65,8 @@ def save_checkpoint(ckpt: dict, path: Path) -> None:
     """Write atomically, so an interrupted save never leaves half a file."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    import torch
+
     tmp = path.with_name(path.name + ".ckpt.tmp")
     torch.save(ckpt, tmp)
     os.replace(tmp, path)
@@ -69,6 +76,8 @@ def read_checkpoint(path: Path) -> dict:
     path = Path(path)
     if not path.is_file():
         raise WeightsError(f"weights file {path} not found; train one with `cardbot train blocks` or pass --weights")
+    import torch
+
     try:
         ckpt = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as e:  # torch raises many kinds (pickle, zip, EOF); all mean "not ours"
@@ -82,6 +91,8 @@ def read_checkpoint(path: Path) -> dict:
 
 
 def load_model(path: Path) -> LoadedModel:
+    from .lang_unet import LangUNet, LangUNetEnsemble
+
     ckpt = read_checkpoint(path)
     try:
         config = LangUNetConfig.from_dict(ckpt["model_config"])
@@ -111,6 +122,8 @@ def ensemble_checkpoint(paths: list[Path], **overrides) -> dict:
     bad = set(overrides) - _INFERENCE_FIELDS
     if bad:
         raise WeightsError(f"only {', '.join(sorted(_INFERENCE_FIELDS))} can be set on an ensemble, not {', '.join(sorted(bad))}")
+    from .lang_unet import LangUNetEnsemble
+
     ckpts = [read_checkpoint(p) for p in paths]
     for p, ck in zip(paths[1:], ckpts[1:]):
         if int(ck.get("members", 1)) != 1:

@@ -11,9 +11,9 @@ from ..language import tokenize
 from .checkpoint import LoadedModel
 from .grid import SceneObject, rasterise, scene_tensors
 
-def head_names(n_heads: int) -> tuple[str, ...]:
-    """What each attention head is for: the object to move, the anchor, then the relation."""
-    return ("start object", "anchor object", *[f"relation {k}" for k in range(1, n_heads - 1)])
+from .runtime import head_names  # where it lives: naming the heads needs no torch
+
+__all__ = ["Prediction", "head_names", "predict"]
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,84 @@
+"""IndexNet inference in numpy: the corner-index reader of index_net.py without importing torch.
+
+The checkpoint (read by cardbot.torchfile) is folded once: each BatchNorm into the conv before
+it, as index_net.fused_for_inference does. The outputs match the torch network to float
+rounding (tests/test_np_runtime.py).
+"""
+
+from __future__ import annotations
+
+from typing import Mapping
+
+import numpy as np
+
+from ..model.np_lang_unet import softmax
+
+BN_EPS = 1e-5  # torch's BatchNorm2d default, which IndexNet uses
+
+
+# IndexNet.features, layer by layer: a conv (its BatchNorm and ReLU follow at +1, +2) or a pool
+LAYOUT = (("conv", 0), ("pool", 3), ("conv", 4), ("conv", 7), ("pool", 10), ("conv", 11), ("pool", 14))
+
+
+def supports(ckpt: Mapping) -> bool:
+    """Whether the checkpoint has exactly the layers this module computes."""
+    sd = ckpt.get("state_dict", {})
+    want = {f"features.{i}.weight" for kind, i in LAYOUT if kind == "conv"}
+    want |= {f"features.{i + 1}.{n}" for kind, i in LAYOUT if kind == "conv"
+             for n in ("weight", "bias", "running_mean", "running_var", "num_batches_tracked")}
+    want |= {f"{m}.{n}" for m in ("shared.1", "rank_head", "suit_head") for n in ("weight", "bias")}
+    return ckpt.get("kind") == "cardbot-index-net" and set(sd) == want
+
+
+class NpIndexNet:
+    """Conv3x3-BN-ReLU stages with 2x2 max pooling, a shared ReLU layer, rank and suit heads."""
+
+    def __init__(self, ckpt: Mapping):
+        if not supports(ckpt):
+            raise ValueError("this identifier checkpoint needs the torch network")
+        sd = {k: np.asarray(v) for k, v in ckpt["state_dict"].items()}
+        self.stages: list[tuple] = []  # ("conv", w, b) with the BatchNorm folded in | ("pool",)
+        for kind, i in LAYOUT:
+            if kind == "pool":
+                self.stages.append(("pool",))
+                continue
+            w, bn = sd[f"features.{i}.weight"].astype(np.float64), f"features.{i + 1}"
+            scale = sd[f"{bn}.weight"] / np.sqrt(sd[f"{bn}.running_var"] + BN_EPS)  # (O,)
+            self.stages.append(("conv", (w * scale[:, None, None, None]).astype(np.float32),
+                                (sd[f"{bn}.bias"] - sd[f"{bn}.running_mean"] * scale).astype(np.float32)))
+        f32 = lambda k: sd[k].astype(np.float32)  # noqa: E731
+        self.fc = (f32("shared.1.weight"), f32("shared.1.bias"))
+        self.rank = (f32("rank_head.weight"), f32("rank_head.bias"))
+        self.suit = (f32("suit_head.weight"), f32("suit_head.bias"))
+
+    def probabilities(self, crops_bgr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(N, H, W, 3) uint8 -> (rank probs (N, 14), suit probs (N, 5)), float64."""
+        x = np.ascontiguousarray(crops_bgr).astype(np.float32).transpose(0, 3, 1, 2) / 255.0  # (N, 3, H, W)
+        n = x.shape[0]
+        flat = x.reshape(n, -1)
+        mean = flat.mean(1)
+        std = np.maximum(flat.std(1, ddof=1), 0.02)  # torch's std is the unbiased one
+        x = (x - mean[:, None, None, None]) / std[:, None, None, None]
+        z = x
+        for stage in self.stages:
+            if stage[0] == "conv":
+                z = np.maximum(_conv3x3(z, stage[1], stage[2]), 0)
+            else:
+                b, c, h, w = z.shape
+                z = z[:, :, :h // 2 * 2, :w // 2 * 2].reshape(b, c, h // 2, 2, w // 2, 2).max(axis=(3, 5))
+        hidden = np.maximum(z.reshape(n, -1) @ self.fc[0].T + self.fc[1], 0)  # (N, hidden)
+        rank = hidden @ self.rank[0].T + self.rank[1]
+        suit = hidden @ self.suit[0].T + self.suit[1]
+        return softmax(rank, 1).astype(np.float64), softmax(suit, 1).astype(np.float64)
+
+
+def _conv3x3(x: np.ndarray, w: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """x (N, C, H, W), w (O, C, 3, 3), stride 1, zero padding 1 -> (N, O, H, W), one matrix product."""
+    n, c, h, wd = x.shape
+    xp = np.pad(x, ((0, 0), (0, 0), (1, 1), (1, 1)))
+    cols = np.empty((n, h, wd, c, 3, 3), dtype=x.dtype)
+    for i in range(3):
+        for j in range(3):
+            cols[..., i, j] = xp[:, :, i:i + h, j:j + wd].transpose(0, 2, 3, 1)
+    out = cols.reshape(n * h * wd, c * 9) @ w.reshape(w.shape[0], -1).T + b  # (N*H*W, O)
+    return out.reshape(n, h, wd, -1).transpose(0, 3, 1, 2)
