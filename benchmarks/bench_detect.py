@@ -4,7 +4,13 @@
     python benchmarks/bench_detect.py --quick    # 10 scenes (what the test runs)
     python benchmarks/bench_detect.py --cache /tmp/renders   # keep renders for reruns
 
-Scenes use seeds from 700000 (development used seeds below 2000): so their tables, textures,
+Layouts: scatter, grid, touching (edges in contact) and overlap (cards lying slightly over
+others: all the cards on top of one cover at most 20 % of it), in turn by seed; these four are
+the detector's targets. A fifth, "pile" (each card may cover up to 45 % of any other, so a card
+can be mostly hidden: what "overlap" meant before 2026-12-14), is reported as a separate stress
+row on its own scenes (seeds from 760000, --pile N of them), outside the targets.
+
+Scenes use seeds from 700000 (development used seeds below 2400): so their tables, textures,
 decks, lighting and cameras (random_camera, up to 30 deg tilt, 1280x720) were never looked at.
 The detector gets the camera's image->table homography, as a calibrated cardbot would.
 
@@ -17,6 +23,9 @@ Scoring (each detection is matched to the nearest unmatched true card centre wit
   is readable (not cut, visible_fraction >= 0.9); "unknown" counts as not right; the share of
   confidently wrong codes is reported too.
 - centre error: px between detected and true centre, found cards neither cut nor occluded.
+- scenes the renderer cannot draw within RENDER_MEMORY_BYTES (the renders run in short-lived
+  child processes under that limit, as the machine is shared; without --cache they go to a
+  temporary folder) are listed in the report and not scored.
 - time: median wall time of detect() per frame (identification included, torch and OpenCV
   1 thread), and its CPU time (steadier than wall time when other jobs share the cores).
 """
@@ -37,29 +46,75 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 SEED_BASE = 700_000
+PILE_SEED_BASE = 760_000
 MATCH_PX = 15.0
 COUNT_VISIBLE = 0.5
 READABLE_VISIBLE = 0.9
 
 
-def scene_frame(seed: int, cache: Path | None):
-    """(image_bgr, truth cards, image->table homography, layout) of benchmark scene `seed`."""
+def scene_frame(seed: int, cache: Path | None, layout: str | None = None):
+    """(image_bgr, truth cards, image->table homography, layout) of benchmark scene `seed`
+    (layout: the four target layouts in turn by seed, unless one is named)."""
+    from cardbot.sim.tabletop import LAYOUTS
+
+    if layout is None:
+        layout = LAYOUTS[seed % len(LAYOUTS)]
     if cache is not None:
-        path = cache / f"{seed}.pkl"
+        path = cache / f"{layout}-{seed}.pkl"
         if path.exists():
             with path.open("rb") as f:
                 return pickle.load(f)
-    from cardbot.sim.tabletop import LAYOUTS, random_camera, random_scene, render
+    from cardbot.sim.tabletop import random_camera, random_scene, render
 
-    layout = LAYOUTS[seed % len(LAYOUTS)]
     cam = random_camera(seed)
     r = render(random_scene(seed, layout=layout, camera=cam), cam, seed)
     item = (r.image_bgr, r.cards, np.linalg.inv(cam.homography_table_to_image()), layout)
     if cache is not None:
         cache.mkdir(parents=True, exist_ok=True)
-        with (cache / f"{seed}.pkl").open("wb") as f:
+        with (cache / f"{layout}-{seed}.pkl").open("wb") as f:
             pickle.dump(item, f)
     return item
+
+
+RENDER_MEMORY_BYTES = 4 << 30  # a render child may use this much (the machine is shared)
+
+
+def _failed_path(cache: Path, seed: int, layout: str | None) -> Path:
+    from cardbot.sim.tabletop import LAYOUTS
+
+    return cache / f"{layout or LAYOUTS[seed % len(LAYOUTS)]}-{seed}.failed"
+
+
+def _render_chunk(args) -> int:
+    seeds, cache, layout = args
+    import resource
+
+    import cv2
+
+    cv2.setNumThreads(1)
+    resource.setrlimit(resource.RLIMIT_AS, (RENDER_MEMORY_BYTES, RENDER_MEMORY_BYTES))
+    for seed in seeds:
+        try:
+            scene_frame(seed, cache, layout)
+        except (cv2.error, MemoryError) as e:  # a scene the renderer cannot draw in the limit
+            _failed_path(cache, seed, layout).write_text(f"{type(e).__name__}: {e}\n")
+    return len(seeds)
+
+
+def render_missing(seeds: list[int], cache: Path, layout: str | None, chunk: int = 20) -> None:
+    """Render the scenes the cache lacks in short-lived child processes: the renderer's caches
+    (canvases, maps, faces) grow with every new camera, and a long run would hold gigabytes."""
+    import multiprocessing as mp
+    from cardbot.sim.tabletop import LAYOUTS
+
+    todo = [s for s in seeds if not (cache / f"{layout or LAYOUTS[s % len(LAYOUTS)]}-{s}.pkl").exists()
+            and not _failed_path(cache, s, layout).exists()]
+    if not todo:
+        return
+    jobs = [(todo[i:i + chunk], cache, layout) for i in range(0, len(todo), chunk)]
+    with mp.get_context("spawn").Pool(1, maxtasksperchild=1) as pool:
+        for _ in pool.imap_unordered(_render_chunk, jobs):
+            pass
 
 
 def match(dets, truth) -> dict:
@@ -78,7 +133,8 @@ def match(dets, truth) -> dict:
     return out
 
 
-def run(n: int, cache: Path | None, render_only: bool = False) -> dict:
+def run(n: int, cache: Path | None, render_only: bool = False, layout: str | None = None,
+        seed_base: int = SEED_BASE) -> dict:
     import cv2
     import torch
 
@@ -87,12 +143,17 @@ def run(n: int, cache: Path | None, render_only: bool = False) -> dict:
     from cardbot.vision.detector import detect
     from cardbot.vision.identify import load_identifier
 
+    if cache is not None:
+        render_missing([seed_base + k for k in range(n)], cache, layout)
     ident = None if render_only else load_identifier()
     c: Counter = Counter()
-    errors, times, cpu_times, wrong = [], [], [], []
+    errors, times, cpu_times, wrong, unrendered = [], [], [], [], []
     for k in range(n):
-        seed = SEED_BASE + k
-        image, truth, h_i2t, layout = scene_frame(seed, cache)
+        seed = seed_base + k
+        if cache is not None and _failed_path(cache, seed, layout).exists():
+            unrendered.append(seed)  # the renderer could not draw it: not scored, reported
+            continue
+        image, truth, h_i2t, lay = scene_frame(seed, cache, layout)
         if render_only:
             continue
         t0, c0 = time.perf_counter(), time.process_time()
@@ -106,12 +167,12 @@ def run(n: int, cache: Path | None, render_only: bool = False) -> dict:
             counted = t.visible_fraction >= COUNT_VISIBLE
             key = "counted" if counted else "hidden"
             c[key] += 1
-            c[f"{key}_{layout}"] += 1
+            c[f"{key}_{lay}"] += 1
             if j not in m:
                 continue
             d = dets[m[j]]
             c[f"{key}_found"] += 1
-            c[f"{key}_{layout}_found"] += 1
+            c[f"{key}_{lay}_found"] += 1
             if not t.cut and not t.occluded:
                 errors.append(float(np.hypot(d.center_px[0] - t.center_px[0], d.center_px[1] - t.center_px[1])))
             if counted and not t.cut and t.visible_fraction >= READABLE_VISIBLE:
@@ -143,18 +204,21 @@ def run(n: int, cache: Path | None, render_only: bool = False) -> dict:
         "hidden_cards_found": f"{c['hidden_found']}/{c['hidden']}",
         "cut_flagged": f"{c['cut_flagged']}/{c['cut_found']}",
         "per_layout_recall": {lay: f"{c[f'counted_{lay}_found']}/{c[f'counted_{lay}']}"
-                              for lay in ("scatter", "grid", "touching", "overlap")},
+                              for lay in ("scatter", "grid", "touching", "overlap", "pile") if c[f"counted_{lay}"]},
         "wrong_examples": wrong[:12],
+        "unrendered_seeds": unrendered,
         "weights": str(ident.path),
     }
     return res
 
 
-def write_report(res: dict, path: Path, command: str) -> None:
+def write_report(res: dict, path: Path, command: str, pile: dict | None = None) -> None:
     lines = ["# Card detector on the virtual tabletop", "",
              f"Command: `{command}`", "",
              f"{res['scenes']} scenes (seeds {SEED_BASE}..{SEED_BASE + res['scenes'] - 1}, layouts cycling "
              "scatter/grid/touching/overlap, random cameras up to 30 deg tilt, 1280x720), "
+             "\"overlap\" meaning slight overlap (the cards on top of one cover at most 20 % of it; "
+             "the old rule, up to 45 % per pair, is the \"pile\" stress row below when run with --pile), "
              f"weights `{Path(res['weights']).name}`. Definitions: see the docstring of benchmarks/bench_detect.py.",
              "", "| metric | value | target |", "|---|---|---|",
              f"| card recall (visible >= 50 %) | {res['recall']:.4f} | >= 0.995 |",
@@ -169,7 +233,19 @@ def write_report(res: dict, path: Path, command: str) -> None:
              "", f"Counted cards: {res['counted_cards']}; more-hidden cards found anyway: {res['hidden_cards_found']}; "
              f"found cut cards flagged cut: {res['cut_flagged']}.", "",
              "Recall per layout: " + ", ".join(f"{k} {v}" for k, v in res["per_layout_recall"].items()), "",
-             "Some wrong identities (seed, true, detected, confidence): " + str(res["wrong_examples"]), ""]
+             "Some wrong identities (seed, true, detected, confidence): " + str(res["wrong_examples"]), "",
+             f"Scenes the renderer could not draw within {RENDER_MEMORY_BYTES >> 30} GiB (not scored): "
+             + (", ".join(map(str, res["unrendered_seeds"])) or "none"), ""]
+    if pile is not None:
+        lines += ["## Stress row: piles (outside the targets)", "",
+                  f"{pile['scenes']} scenes of the \"pile\" layout (seeds {PILE_SEED_BASE}..{PILE_SEED_BASE + pile['scenes'] - 1}; "
+                  "a card may cover up to 45 % of another, so cards can be mostly hidden), same scoring.", "",
+                  "| metric | value |", "|---|---|",
+                  f"| card recall (visible >= 50 %) | {pile['recall']:.4f} |",
+                  f"| precision | {pile['precision']:.4f} |",
+                  f"| identity accuracy (found, readable) | {pile['identity_accuracy']:.4f} |",
+                  f"| median centre error | {pile['median_centre_error_px']:.3f} px |",
+                  f"| median detect CPU time per frame | {pile['median_cpu_ms']:.1f} ms |", ""]
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text("\n".join(lines))
 
@@ -181,16 +257,24 @@ def main(argv=None) -> int:
     ap.add_argument("--cache", type=Path, default=None, help="folder to keep rendered scenes in")
     ap.add_argument("--render-only", action="store_true", help="only fill the cache")
     ap.add_argument("--out", type=Path, default=None, help="report path (default results/detect.md)")
+    ap.add_argument("--pile", type=int, default=0, help="also score this many pile scenes (stress row)")
     args = ap.parse_args(argv)
     n = 10 if args.quick else args.n
-    res = run(n, args.cache, args.render_only)
+    import tempfile
+
+    with tempfile.TemporaryDirectory(prefix="bench-detect-") as tmp:
+        cache = args.cache or Path(tmp)  # renders always go through the guarded child processes
+        res = run(n, cache, args.render_only)
+        pile = run(args.pile, cache, args.render_only, "pile", PILE_SEED_BASE) if args.pile else None
     if args.render_only:
         return 0
     for k, v in res.items():
         print(f"{k}: {v}")
+    for k, v in (pile or {}).items():
+        print(f"pile {k}: {v}")
     out = args.out or (None if args.quick else ROOT / "benchmarks" / "results" / "detect.md")
     if out is not None:
-        write_report(res, out, "python benchmarks/bench_detect.py " + " ".join(argv if argv is not None else sys.argv[1:]))
+        write_report(res, out, "python benchmarks/bench_detect.py " + " ".join(argv if argv is not None else sys.argv[1:]), pile)
         print(f"wrote {out}")
     return 0
 

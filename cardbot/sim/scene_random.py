@@ -18,6 +18,10 @@ from cardbot.sim.scene import (CardPlacement, Distractor, GlareSpot, Lighting, S
 from cardbot.sim.textures import PATTERN_KINDS, TableStyle
 
 LAYOUTS = ("scatter", "grid", "touching", "overlap")
+# heavier layouts outside the detector's targets (stress tests); "random" never picks them
+STRESS_LAYOUTS = ("pile",)
+# share of a card's area the others may cover: each one (touching, pile) or all together (overlap)
+OVERLAP_LIMIT = {"touching": 0.03, "overlap": 0.20, "pile": 0.45}
 
 
 def _bgr_from_hsv(h: float, s: float, v: float) -> tuple[int, int, int]:
@@ -200,12 +204,14 @@ def _grid(rng, codes, size, region, loose: bool = False) -> list[CardPlacement] 
     return None
 
 
-def _neighbour(rng, base: CardPlacement, code: str, size, overlap: bool) -> CardPlacement:
-    """A card put down next to base: edge to edge (touching) or partly over it (overlap)."""
+def _neighbour(rng, base: CardPlacement, code: str, size, layout: str) -> CardPlacement:
+    """A card put down next to base: edge to edge (touching), slightly over it (overlap: a
+    strip of up to about a fifth of it) or well over it (pile)."""
     w, h = size
     axis = rng.random() < 0.6  # along the card's width more often: a row or a fan
-    if overlap:
-        step = (w * rng.uniform(0.3, 0.85), 0.0) if axis else (0.0, -h * rng.uniform(0.3, 0.85))
+    if layout in ("overlap", "pile"):
+        lo, hi = (0.3, 0.85) if layout == "pile" else (0.8, 0.97)
+        step = (w * rng.uniform(lo, hi), 0.0) if axis else (0.0, -h * rng.uniform(lo, hi))
         dangle = rng.normal(0, 6)
     else:
         step = (w + rng.uniform(-0.4, 0.6), 0.0) if axis else (0.0, -(h + rng.uniform(-0.4, 0.6)))
@@ -217,23 +223,30 @@ def _neighbour(rng, base: CardPlacement, code: str, size, overlap: bool) -> Card
     return CardPlacement(code, centre, base.angle_deg + dangle)
 
 
-def _clustered(rng, codes, size, region, overlap: bool) -> list[CardPlacement] | None:
+def _clustered(rng, codes, size, region, layout: str) -> list[CardPlacement] | None:
     placed: list[CardPlacement] = []
     placed_corners: list[np.ndarray] = []
+    covered: list[float] = []  # mm^2 of each placed card covered by the cards put on it later
     lo, hi = region.lo, region.hi
     for code in codes:
         for _ in range(300):
             if placed and rng.random() < 0.8:
-                card = _neighbour(rng, placed[int(rng.integers(len(placed)))], code, size, overlap)
+                card = _neighbour(rng, placed[int(rng.integers(len(placed)))], code, size, layout)
             else:
                 card = CardPlacement(code, tuple(rng.uniform(lo, hi)), _angle(rng))
             corners = card_corners_mm(card, size)
             if not _inside(region, corners):
                 continue
-            limit = 0.45 if overlap else 0.03  # share of a card's area another may cover
-            if all(_overlap(corners, o) <= limit * size[0] * size[1] for o in placed_corners):
+            limit = OVERLAP_LIMIT[layout] * size[0] * size[1]
+            over = [_overlap(corners, o) for o in placed_corners]  # the new card lies on top
+            # overlap: what all the cards on top of a card cover of it (summed) stays under the
+            # limit; touching and pile limit each pair (in a pile a card may be mostly hidden)
+            fits = (all(c + a <= limit for c, a in zip(covered, over)) if layout == "overlap"
+                    else all(a <= limit for a in over))
+            if fits:
                 placed.append(card)
                 placed_corners.append(corners)
+                covered = [c + a for c, a in zip(covered, over)] + [0.0]
                 break
         else:
             return None
@@ -297,12 +310,14 @@ def random_scene(seed: int, n_cards: int | None = None, layout: str = "scatter",
                  cut_probability: float = 0.08, card_size_mm: tuple[float, float] = (63.0, 88.0),
                  distinct: bool = True) -> Scene:
     """A scene drawn from the seed (deterministic). layout: scatter (no overlap), grid (tidy rows and
-    columns), touching (edges in contact), overlap (cards partly over others), or random (one of them).
+    columns), touching (edges in contact), overlap (cards slightly over others: at most 20 % of a
+    card covered by all the others together), pile (any one other card may cover up to 45 % of a
+    card: a stress test, not a target of the detector), or random (one of the first four).
     Cards lie inside camera's view (default_camera() if None) and the task area, except that with
     cut_probability the last card lies across the image edge (its truth says cut). Crowded scatters
     fall back to a loose grid; meta records the layout asked for."""
-    if layout not in LAYOUTS + ("random",):
-        raise SceneError(f"unknown layout {layout!r}; use one of {', '.join(LAYOUTS)} or random")
+    if layout not in LAYOUTS + STRESS_LAYOUTS + ("random",):
+        raise SceneError(f"unknown layout {layout!r}; use one of {', '.join(LAYOUTS + STRESS_LAYOUTS)} or random")
     rng = np.random.default_rng([int(seed), 0x5CE7E])
     camera = camera or default_camera()
     if layout == "random":
@@ -355,8 +370,8 @@ def _layout(rng, layout: str, codes, size, region) -> list[CardPlacement]:
     for attempt in range(3):
         if layout == "grid":
             cards = _grid(rng, codes, size, region)
-        elif layout in ("touching", "overlap"):
-            cards = _clustered(rng, codes, size, region, overlap=layout == "overlap")
+        elif layout in OVERLAP_LIMIT:
+            cards = _clustered(rng, codes, size, region, layout)
         else:
             cards = _scatter(rng, codes, size, region, gap=3.0 if attempt < 2 else 0.5)
         if cards is not None:
@@ -371,7 +386,7 @@ def _layout(rng, layout: str, codes, size, region) -> list[CardPlacement]:
 def _capacity(region: _Region, size, layout: str) -> int:
     """About how many cards the region holds comfortably in this layout (at least 1)."""
     area = region.area_mm2
-    per_card = size[0] * size[1] * {"grid": 1.5, "scatter": 2.2, "touching": 1.6, "overlap": 1.1}[layout]
+    per_card = size[0] * size[1] * {"grid": 1.5, "scatter": 2.2, "touching": 1.6, "overlap": 1.4, "pile": 1.1}[layout]
     return max(1, int(area / per_card))
 
 

@@ -189,6 +189,8 @@ def detect(image_bgr: np.ndarray, image_to_table=None, *,
                 uprights[i] = upright_corners_turned(turned[i])
     dets = []
     for q, corners, reading, occ in zip(quads, uprights, readings, occluded):
+        if reading.card == UNKNOWN and _guessed(q):
+            continue
         flags = tuple(f for f, on in (("cut", q.cut), ("occluded", occ), ("unreadable", reading.card == UNKNOWN)) if on)
         centre = diagonal_centre(corners)
         centre_mm = None
@@ -201,6 +203,17 @@ def detect(image_bgr: np.ndarray, image_to_table=None, *,
                               card_angle_deg(corners, h_img_to_table), reading.confidence, flags, centre_mm))
     dets.sort(key=lambda d: (round(d.center_px[1] / 40.0), d.center_px[0]))
     return dets
+
+
+def _guessed(q: CardQuad) -> bool:
+    """Whether an outline rests on little evidence: rebuilt from one corner of a region (a
+    card under others, or a square patch of table cloth) or from two parallel edges, with no
+    side on an image edge (cut by the frame or not), or guessed by size (along straight edges, or as a cell of a block
+    of touching cards) and then found on only half its sides or fewer.
+    Such an outline is reported only when its index can be read; a real card that is not
+    read almost always shows a cleaner outline too (at least one sharp side and its region)."""
+    return (q.kind in ("partial", "line2") or q.edge_support == 0.0
+            or (q.kind == "line" and q.edge_support <= 0.5) or (q.kind == "grid" and q.edge_support <= 0.25))
 
 
 def upright_corners_turned(corners: np.ndarray) -> np.ndarray:

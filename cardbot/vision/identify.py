@@ -88,6 +88,9 @@ class Identifier:
                                          f"({type(e).__name__}: {e}); retrain with `cardbot train identifier`") from None
         self.meta = ckpt.get("meta", {})
         self.path = path
+        from .index_net import fused_for_inference
+
+        self.fast = fused_for_inference(self.model)  # what probabilities() runs
 
     def probabilities(self, crops_bgr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(N, H, W, 3) uint8 crops -> (rank probs (N, 14), suit probs (N, 5)), last = none."""
@@ -99,7 +102,7 @@ class Identifier:
             return np.zeros((0, len(RANKS) + 1)), np.zeros((0, len(SUITS) + 1))
         with torch.inference_mode():
             x = normalise_crops(torch.from_numpy(np.ascontiguousarray(crops_bgr)))  # (N, 3, H, W)
-            rank_logits, suit_logits = self.model(x)
+            rank_logits, suit_logits = self.fast(x)
             return (torch.softmax(rank_logits, 1).numpy().astype(np.float64),
                     torch.softmax(suit_logits, 1).numpy().astype(np.float64))
 

@@ -53,6 +53,31 @@ class IndexNet(nn.Module):
         return self.rank_head(z), self.suit_head(z)
 
 
+def fused_for_inference(model: IndexNet) -> nn.Module:
+    """A copy of an eval-mode IndexNet with each BatchNorm folded into the conv before it (the
+    same outputs, about a tenth less work per crop); for inference only."""
+    import copy
+
+    fused = copy.deepcopy(model).eval()
+    layers = list(fused.features)
+    out: list[nn.Module] = []
+    for layer in layers:
+        if isinstance(layer, nn.BatchNorm2d) and out and isinstance(out[-1], nn.Conv2d):
+            conv = out[-1]
+            scale = layer.weight / torch.sqrt(layer.running_var + layer.eps)  # (C,)
+            new = nn.Conv2d(conv.in_channels, conv.out_channels, conv.kernel_size, conv.stride,
+                            conv.padding, bias=True)
+            with torch.no_grad():
+                new.weight.copy_(conv.weight * scale[:, None, None, None])
+                bias = conv.bias if conv.bias is not None else torch.zeros_like(layer.running_mean)
+                new.bias.copy_(layer.bias + (bias - layer.running_mean) * scale)
+            out[-1] = new
+            continue
+        out.append(layer)
+    fused.features = nn.Sequential(*out)
+    return fused.eval()
+
+
 def normalise_crops(crops_bgr: torch.Tensor) -> torch.Tensor:
     """(B, H, W, 3) uint8 BGR -> (B, 3, H, W) float, each crop scaled by its own brightness and
     contrast (one mean and std over all channels, so the red/black colour ratio survives)."""

@@ -6,7 +6,10 @@ Intensity edges (card borders, their shadows) separate both cases, so the face m
 along a dilated edge map before taking connected regions. Each region is fitted with the
 smallest quad whose sides lie on its convex hull (this also rebuilds a corner hidden under
 another card), and the quad is then refined at full resolution by fitting lines to sub-pixel
-edge points sampled across each side.
+edge points sampled across each side (all quads of a frame in one batch, quad_fit.refine_quads).
+With a calibration, what the regions leave unexplained (white cards touching or lying slightly
+over one another, whose seams are too faint to cut the region) is searched once more for cards
+of the known size along straight edges (line_hypotheses.py).
 """
 
 from __future__ import annotations
@@ -18,8 +21,8 @@ import cv2
 import numpy as np
 
 from .quad_fit import (poly_area, quad_from_hull, side_ratio, touches_border, order_clockwise,
-                       refine_quad)
-from .segment import fill_holes, region_masks, white_cast, light_chroma
+                       refine_quad, refine_quads)
+from .segment import region_masks, white_cast, light_chroma
 
 __all__ = ["CardQuad", "find_card_quads", "order_clockwise", "refine_quad"]
 
@@ -29,6 +32,7 @@ MAX_AREA_FRAC = 0.5  # ... and at most this
 MIN_SIDE_RATIO = 0.38  # short/long side of a card quad in the image (oblique, stretched photos)
 MIN_FILL = 0.6  # region area / quad area below this is not one card
 GOOD_FILL = 0.9  # ... above this it is one whole card; between, try splitting it first
+GRID_NEED = 0.25  # share of a touching-cards grid cell's sides that must sit on edges
 
 
 @dataclass(frozen=True)
@@ -40,7 +44,8 @@ class CardQuad:
     cut: bool  # the card runs off the image edge
     edge_support: float  # fraction of the sides that locked onto a sharp edge (0..1)
     kind: str = "region"  # where it came from: "region", "grid" (cell of touching cards),
-    # "partial" (extended under an occluder), "hole" (a court picture or a shadow-ringed card)
+    # "partial" (extended under an occluder), "hole" (a court picture or a shadow-ringed card),
+    # "line" (rebuilt along straight edges), "line2" (the same, on only two opposite sides)
 
 
 def _dedupe(quads: list, merge_near: bool = False) -> list:
@@ -91,17 +96,28 @@ def find_card_quads(image_bgr: np.ndarray, h_img_to_table: np.ndarray | None = N
         if scale < 1 else image_bgr
     sh, sw = small.shape[:2]
     lab = light_chroma(small)  # (sh, sw, 2)
-    face, masks = region_masks(lab)
-    ctx = _Context(scale, (sw, sh), (w, h), face, small, lab, white_cast(lab), h_img_to_table, card_size_mm)
+    face, filled, masks = region_masks(lab)
+    ctx = _Context(scale, (sw, sh), (w, h), face, filled, small, lab, white_cast(lab), h_img_to_table, card_size_mm)
     coarse: list[CardQuad] = []
+    seen: list[tuple] = []  # (bounding box, area) of the regions already looked at
     for mask in masks:
         # CCOMP: cards inside a white table's region are holes of it, so take every outer boundary
         contours, hier = cv2.findContours(mask, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
         if hier is None:
             continue
         for cnt, hh in zip(contours, hier[0]):
-            if hh[3] < 0:
-                coarse.extend(_region_candidates(cnt, ctx))
+            if hh[3] >= 0:
+                continue
+            area = cv2.contourArea(cnt)
+            if area < MIN_AREA_FRAC * sh * sw or area > MAX_AREA_FRAC * sh * sw:
+                continue  # (what _region_candidates would refuse first)
+            # the masks mostly agree: a region another mask gave already adds nothing
+            x, y, bw, bh = cv2.boundingRect(cnt)
+            if any(abs(x - b[0]) <= 1 and abs(y - b[1]) <= 1 and abs(bw - b[2]) <= 1 and abs(bh - b[3]) <= 1
+                   and abs(area - a) <= 0.02 * a for b, a in seen):
+                continue
+            seen.append(((x, y, bw, bh), area))
+            coarse.extend(_region_candidates(cnt, ctx))
     coarse = _dedupe(coarse)
     if h_img_to_table is not None:
         # hole rectangles are guesses (several per hole): keep all that no clean region
@@ -110,21 +126,64 @@ def find_card_quads(image_bgr: np.ndarray, h_img_to_table: np.ndarray | None = N
         coarse.extend(q for q in _court_candidates(ctx) if not any(_same_place(q, c) for c in clean))
     gray = cv2.cvtColor(image_bgr, cv2.COLOR_BGR2GRAY)  # full res, for refinement
     refined: list[CardQuad] = []
-    for q in sorted(coarse, key=lambda c: -c.fill):
+    coarse = sorted(coarse, key=lambda c: -c.fill)
+    for q, snap in zip(coarse, _snap_all(coarse, gray, ctx)):
         # a place already explained by a sharply outlined card needs no second guess
         if any(r.edge_support >= 1.0 and _same_place(q, r) for r in refined):
             continue
-        r = _refine(q, gray, ctx)
+        r = _judge(q, *snap, ctx)
         if r is not None and _angles_ok(r.corners_px):
             refined.append(r)
     quads = _dedupe(refined, merge_near=True)
-    return quads if h_img_to_table is not None else _similar_sizes(quads)
+    if h_img_to_table is None:
+        return _similar_sizes(quads)
+    return _line_cards(quads, gray, ctx)
+
+
+def _line_cards(found: list[CardQuad], gray: np.ndarray, ctx: _Context) -> list[CardQuad]:
+    """found plus the cards the regions missed (merged with touching or overlapping
+    neighbours), proposed along straight edges with the known card size and refined like the
+    others. A weak outline (rebuilt from a corner, half its sides on edges) does not keep a
+    proposal out; a proposal that refines onto three or more edges replaces it."""
+    from .line_hypotheses import line_proposals, overlaps
+
+    w, h = ctx.full_size
+    weak = [q.kind == "partial" and q.edge_support <= 0.5 for q in found]
+    strong = [q for q, wk in zip(found, weak) if not wk]
+    weak_quads = [q for q, wk in zip(found, weak) if wk]
+    out: list[CardQuad] = []
+    props = [CardQuad(order_clockwise(quad), 0.9, touches_border(quad, w, h, 1.0), 0.0, "line2" if two else "line")
+             for quad, two in line_proposals(ctx.lab[:, :, 0], ctx.filled, ctx.scale, ctx.h_img_to_table,
+                                        ctx.card_size_mm, [q.corners_px for q in strong])]
+    for q, snap in zip(props, _snap_all(props, gray, ctx)):
+        r = _judge(q, *snap, ctx)
+        if r is None or not _angles_ok(r.corners_px):
+            continue
+        taken = strong + out + ([] if r.edge_support >= 0.75 else weak_quads)
+        if any(_same_place(r, o) for o in taken) or overlaps(r.corners_px, [o.corners_px for o in taken], 0.3):
+            continue
+        if r.edge_support >= 0.75:
+            weak_quads = [o for o in weak_quads if not (_same_place(r, o) or overlaps(o.corners_px, [r.corners_px], 0.3))]
+        # every side on an edge: nothing lies on it (the card on top of a pair)
+        out.append(CardQuad(r.corners_px, 0.95 if r.edge_support >= 1.0 else 0.85, r.cut, r.edge_support, q.kind))
+    return strong + weak_quads + out
 
 
 def _same_place(a: CardQuad, b: CardQuad) -> bool:
     """Whether two outlines have nearly the same centre (for their size)."""
-    ca, cb = a.corners_px.mean(axis=0), b.corners_px.mean(axis=0)
-    return bool(np.linalg.norm(ca - cb) < 0.3 * math.sqrt(min(poly_area(a.corners_px), poly_area(b.corners_px))))
+    (ua, va), ra = _place(a)
+    (ub, vb), rb = _place(b)
+    return math.hypot(ua - ub, va - vb) < 0.3 * min(ra, rb)
+
+
+def _place(q: CardQuad) -> tuple:
+    """((u, v) mean of the corners, sqrt of the area) of an outline, computed once per quad."""
+    got = q.__dict__.get("_place")
+    if got is None:
+        c = q.corners_px
+        got = ((float(c[:, 0].mean()), float(c[:, 1].mean())), math.sqrt(poly_area(c)))
+        object.__setattr__(q, "_place", got)  # a cache, not a field: the quad stays immutable
+    return got
 
 
 def _angles_ok(quad: np.ndarray, lo: float = 40.0, hi: float = 140.0) -> bool:
@@ -154,6 +213,7 @@ class _Context:
     work_size: tuple[int, int]  # (w, h) working px
     full_size: tuple[int, int]  # (w, h) full px
     face: np.ndarray  # (h, w) working-scale face mask, for "is this point on a card?"
+    filled: np.ndarray  # (h, w) the face mask with its holes filled
     small_bgr: np.ndarray
     lab: np.ndarray  # (h, w, 2) working-scale lightness and chroma (light_chroma)
     cast: float  # chroma of the frame's whites (the light's colour cast)
@@ -177,7 +237,7 @@ def _court_candidates(ctx: _Context) -> list[CardQuad]:
     from .size_prior import rect_corners, to_image, to_table
 
     wmm, hmm = ctx.card_size_mm
-    holes = fill_holes(ctx.face, 0.0) & ~ctx.face
+    holes = ctx.filled & ~ctx.face
     contours, _ = cv2.findContours(holes, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
     h_inv = np.linalg.inv(ctx.h_img_to_table)
     out = []
@@ -369,21 +429,42 @@ def _coarse_quad(cnt: np.ndarray, ctx: _Context) -> CardQuad | None:
 
 def _refine(q: CardQuad, gray: np.ndarray, ctx: _Context) -> CardQuad | None:
     """Snap a coarse quad onto the image edges; None when the result is no believable card."""
+    return _judge(q, *_snap_all([q], gray, ctx)[0], ctx)
+
+
+def _snap_all(qs: list[CardQuad], gray: np.ndarray, ctx: _Context) -> list[tuple]:
+    """(refined (4, 2), support, locked side indices) for every coarse quad, the edge profiles
+    of all of them sampled together at each step (see refine_quads)."""
+    if not qs:
+        return []
     w, h = ctx.full_size
     scale = ctx.scale
-    quad = q.corners_px
-    skip = tuple(i for i in range(4) if q.cut and touches_border(
-        np.array([quad[i], quad[(i + 1) % 4]]), w, h, 3.0 / scale))
+    quads = np.array([q.corners_px for q in qs], np.float64)  # (Q, 4, 2)
+    skip = np.array([[q.cut and touches_border(np.array([q.corners_px[i], q.corners_px[(i + 1) % 4]]), w, h, 3.0 / scale)
+                      for i in range(4)] for q in qs])  # (Q, 4)
+    guess = np.array([q.kind in ("hole", "line", "line2") for q in qs])
     # the region sits about 2 working px inside the true edge: search past that, then finely
-    # a rectangle guessed from a hole sits off by up to its shadow's width: search wider
-    search = (6.0 if q.kind == "hole" else 3.0) / scale + 2.0
-    refined, support, locked = refine_quad(gray, quad, search, 0.0 if q.kind == "hole" else 2.0 / scale, skip)
-    if support < 1.0 or search > 6.0:  # a second, finer look (the first search was wide)
-        refined, support, locked = refine_quad(gray, refined, 2.0, 0.0, skip)
-    if support < 0.75 and q.kind != "hole":  # sides that found no edge: look further out once
-        wide, wide_support, wide_locked = refine_quad(gray, quad, 8.0 / scale + 2.0, 0.0, skip)
-        if wide_support > support:
-            refined, support, locked = refine_quad(gray, wide, 2.0, 0.0, skip)
+    # a rectangle guessed from a hole or a line sits off by up to its shadow's width: search wider
+    search = np.where(guess, 6.0, 3.0) / scale + 2.0
+    refined, support, locked = refine_quads(gray, quads, search, np.where(guess, 0.0, 2.0 / scale), skip)
+    again = (support < 1.0) | (search > 6.0)  # a second, finer look (the first search was wide)
+    if again.any():
+        r2, s2, l2 = refine_quads(gray, refined[again], np.full(again.sum(), 2.0), np.zeros(again.sum()), skip[again])
+        refined[again], support[again], locked[again] = r2, s2, l2
+    wide = (support < 0.75) & ~guess  # sides that found no edge: look further out once
+    if wide.any():
+        nw = int(wide.sum())
+        rw, sw_, _ = refine_quads(gray, quads[wide], np.full(nw, 8.0 / scale + 2.0), np.zeros(nw), skip[wide])
+        r3, s3, l3 = refine_quads(gray, rw, np.full(nw, 2.0), np.zeros(nw), skip[wide])
+        better = sw_ > support[wide]
+        idx = np.flatnonzero(wide)[better]
+        refined[idx], support[idx], locked[idx] = r3[better], s3[better], l3[better]
+    return [(refined[i], float(support[i]), tuple(int(k) for k in np.flatnonzero(locked[i]))) for i in range(len(qs))]
+
+
+def _judge(q: CardQuad, refined: np.ndarray, support: float, locked: tuple, ctx: _Context) -> CardQuad | None:
+    """The refined card, or None when the result is no believable card."""
+    w, h = ctx.full_size
     if ctx.h_img_to_table is not None and 0.25 < support < 1.0:
         refined = _complete_by_size(refined, locked, ctx)
     cut = q.cut or touches_border(refined, w, h, 1.0)
@@ -399,8 +480,8 @@ def _refine(q: CardQuad, gray: np.ndarray, ctx: _Context) -> CardQuad | None:
     # rectangle guessed from the card size must sit on at least two of them, a grid cell
     # (touching cards, whose shared sides can be faint) on one; a clean quad region needs
     # none (a white card on a white table shows hardly any edge)
-    guessed = q.kind in ("grid", "hole")
-    need = 0.25 if q.kind == "grid" else (0.5 if guessed or q.kind == "partial" or q.fill < GOOD_FILL else 0.0)
+    guessed = q.kind in ("grid", "hole", "line", "line2")
+    need = GRID_NEED if q.kind == "grid" else (0.5 if guessed or q.kind == "partial" or q.fill < GOOD_FILL else 0.0)
     # (a card cut by the image edge may show too few sides, but only a real region gets that
     # benefit: a guessed rectangle at the edge of the frame is as likely table as card)
     if support < need and not (cut and q.kind == "region"):

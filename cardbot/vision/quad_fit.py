@@ -85,6 +85,7 @@ def order_clockwise(quad: np.ndarray) -> np.ndarray:
 
 
 SIDE_SAMPLES = 14  # edge samples per side
+EDGE_STEP = 3.0  # least grey-level rise per half pixel that counts as an edge (pale tables show little)
 
 
 def refine_quad(gray: np.ndarray, quad: np.ndarray, search_px: float, outward_px: float = 0.0,
@@ -95,67 +96,104 @@ def refine_quad(gray: np.ndarray, quad: np.ndarray, search_px: float, outward_px
     white table, a side hidden under another card) keeps its coarse line, pushed outward by
     outward_px (the segmentation region sits that far inside the true edge).
     Returns (refined (4, 2) corners, fraction of sides that locked onto an edge, the indices of
-    those sides).
+    those sides). One quad of refine_quads.
     """
-    quad = np.asarray(quad, dtype=np.float64)
-    p0 = quad  # (4, 2) side i runs from corner i to corner i+1
-    p1 = np.roll(quad, -1, axis=0)
-    length = np.linalg.norm(p1 - p0, axis=1)  # (4,)
-    d = (p1 - p0) / np.maximum(length, 1e-9)[:, None]
-    n = np.stack([-d[:, 1], d[:, 0]], axis=1)  # (4, 2) inward normals (clockwise quad, v down)
+    skip = np.zeros((1, 4), bool)
+    skip[0, list(skip_sides)] = True
+    out, support, locked = refine_quads(gray, np.asarray(quad, np.float64)[None], np.array([search_px]),
+                                        np.array([outward_px]), skip)
+    return out[0], float(support[0]), tuple(int(i) for i in np.flatnonzero(locked[0]))
+
+
+def refine_quads(gray: np.ndarray, quads: np.ndarray, search_px: np.ndarray, outward_px: np.ndarray,
+                 skip: np.ndarray) -> tuple:
+    """refine_quad for many quads in one pass (one remap for all their edge profiles).
+
+    quads (Q, 4, 2) clockwise; search_px, outward_px (Q,); skip (Q, 4) bool: sides to leave as
+    they are (cut by the image edge). Returns (corners (Q, 4, 2), support (Q,), locked (Q, 4)).
+    """
+    quads = np.asarray(quads, np.float64)
+    nq = len(quads)
+    if nq == 0:
+        return quads, np.zeros(0), np.zeros((0, 4), bool)
+    p0 = quads  # (Q, 4, 2) side i runs from corner i to corner i+1
+    p1 = np.roll(quads, -1, axis=1)
+    length = np.linalg.norm(p1 - p0, axis=2)  # (Q, 4)
+    d = (p1 - p0) / np.maximum(length, 1e-9)[..., None]
+    n = np.stack([-d[..., 1], d[..., 0]], axis=2)  # (Q, 4, 2) inward normals (clockwise, v down)
     # the middle half of each side: the corner indices (glyphs near the edge) stay out of it
-    t = np.linspace(0.25, 0.75, SIDE_SAMPLES)  # (m,)
-    s = np.arange(-search_px, search_px + 1e-6, 0.5)  # (k,)
-    pts = p0[:, None, :] + t[None, :, None] * (p1 - p0)[:, None, :]  # (4, m, 2)
-    grid = pts[:, :, None, :] + s[None, None, :, None] * n[:, None, None, :]  # (4, m, k, 2)
-    flat = grid.reshape(-1, grid.shape[2], 2).astype(np.float32)  # (4m, k, 2)
-    prof = cv2.remap(gray, flat[..., 0], flat[..., 1], cv2.INTER_LINEAR,
-                     borderMode=cv2.BORDER_REPLICATE).reshape(4, len(t), len(s)).astype(np.float32)  # (4, m, k)
+    t = _SIDE_T  # (m,)
+    m = len(t)
+    search = np.asarray(search_px, np.float64)
+    k = int(np.floor(2 * search.max() / 0.5 + 1e-6)) + 1
+    s = np.arange(k) * 0.5 - search[:, None]  # (Q, k) offsets along the normal, 0.5 px apart
+    valid = s <= search[:, None] + 1e-6  # (Q, k) shorter searches use fewer samples
+    pts = p0[:, :, None, :] + t[None, None, :, None] * (p1 - p0)[:, :, None, :]  # (Q, 4, m, 2)
+    grid = pts[:, :, :, None, :] + s[:, None, None, :, None] * n[:, :, None, None, :]  # (Q, 4, m, k, 2)
+    flat = grid.reshape(-1, k, 2).astype(np.float32)  # (Q*4*m, k, 2)
+    prof = np.empty(flat.shape[:2], np.float32)  # (Q*4*m, k); remap takes fewer than 32767 rows
+    for r0 in range(0, len(flat), 32000):
+        blk = flat[r0:r0 + 32000]
+        prof[r0:r0 + len(blk)] = cv2.remap(gray, blk[..., 0], blk[..., 1], cv2.INTER_LINEAR,
+                                           borderMode=cv2.BORDER_REPLICATE)
+    prof = prof.reshape(nq, 4, m, k)  # (Q, 4, m, k)
     # signed: brighter going inward (a card is lighter than the table or its own shadow just
     # outside it), so the outer edge of a shadow or a darker neighbour's edge is not taken
-    grad = np.maximum(np.diff(prof, axis=2), 0.0)  # (4, m, k-1)
-    j = np.argmax(grad, axis=2)  # (4, m)
-    g1 = np.take_along_axis(grad, j[..., None], 2)[..., 0]
-    g0 = np.take_along_axis(grad, np.maximum(j - 1, 0)[..., None], 2)[..., 0]
-    g2 = np.take_along_axis(grad, np.minimum(j + 1, grad.shape[2] - 1)[..., None], 2)[..., 0]
-    ok = (g1 > 6.0) & (j > 0) & (j < grad.shape[2] - 1)  # (4, m)
+    grad = np.maximum(np.diff(prof, axis=3), 0.0)  # (Q, 4, m, k-1)
+    grad *= (valid[:, 1:])[:, None, None, :]
+    j = np.argmax(grad, axis=3)  # (Q, 4, m)
+    last = (valid.sum(1) - 2)[:, None, None]  # (Q, 1, 1) index of the last usable difference
+    g1 = np.take_along_axis(grad, j[..., None], 3)[..., 0]
+    g0 = np.take_along_axis(grad, np.maximum(j - 1, 0)[..., None], 3)[..., 0]
+    g2 = np.take_along_axis(grad, np.minimum(j + 1, k - 2)[..., None], 3)[..., 0]
+    ok = (g1 > EDGE_STEP) & (j > 0) & (j < last)  # (Q, 4, m)
     den = g0 - 2 * g1 + g2
-    sub = np.where(np.abs(den) > 1e-6, 0.5 * (g0 - g2) / np.where(np.abs(den) > 1e-6, den, 1.0), 0.0)
-    offset = s[0] + 0.5 * (j + 0.5 + np.clip(sub, -0.5, 0.5))  # (4, m) a diff sits between samples
-    edge_pts = pts + offset[..., None] * n[:, None, :]  # (4, m, 2)
-    lines, locked, sides_locked = [], 0, []
-    for i in range(4):
-        coarse = _line_through(p0[i] - outward_px * n[i], p1[i] - outward_px * n[i])
-        if i in skip_sides or length[i] < 8 or ok[i].sum() < 0.5 * len(t):
-            lines.append(coarse)
-            continue
-        line, inliers = _robust_line(edge_pts[i][ok[i]])
-        if inliers < 0.4 * len(t):
-            lines.append(coarse)
-            continue
-        locked += 1
-        sides_locked.append(i)
-        lines.append(line)
-    corners = []
-    for i in range(4):
-        p = _intersect(lines[i - 1], lines[i])
-        corners.append(quad[i] if p is None else p)
-    out = np.array(corners)
-    if np.max(np.linalg.norm(out - quad, axis=1)) > 3 * search_px + 2:
-        return quad, 0.0, ()
-    return out, locked / 4, tuple(sides_locked)
+    safe = np.abs(den) > 1e-6
+    sub = np.where(safe, 0.5 * (g0 - g2) / np.where(safe, den, 1.0), 0.0)
+    offset = s[:, 0][:, None, None] + 0.5 * (j + 0.5 + np.clip(sub, -0.5, 0.5))  # (Q, 4, m) a diff sits between samples
+    line_off, inliers = _robust_offsets(t, offset.reshape(-1, m), ok.reshape(-1, m))
+    line_off, inliers = line_off.reshape(nq, 4, 2), inliers.reshape(nq, 4)
+    locked = ~skip & (length >= 8) & (ok.sum(2) >= 0.5 * m) & (inliers >= 0.4 * m)  # (Q, 4)
+    out_n = -np.asarray(outward_px, np.float64)[:, None, None] * n  # (Q, 4, 2) coarse lines, pushed out
+    a_pt = np.where(locked[..., None], p0 + line_off[..., 0:1] * n, p0 + out_n)
+    b_pt = np.where(locked[..., None], p1 + line_off[..., 1:2] * n, p1 + out_n)
+    ones = np.ones(a_pt.shape[:2] + (1,))
+    lines = np.cross(np.concatenate([a_pt, ones], 2), np.concatenate([b_pt, ones], 2))  # (Q, 4, 3)
+    x = np.cross(np.roll(lines, 1, axis=1), lines)  # (Q, 4, 3) corner i: sides i-1 and i
+    good = np.abs(x[..., 2]) >= 1e-9
+    corners = np.where(good[..., None], x[..., :2] / np.where(good, x[..., 2], 1.0)[..., None], quads)
+    moved = np.linalg.norm(corners - quads, axis=2).max(1) > 3 * search + 2  # (Q,) a runaway fit
+    corners[moved] = quads[moved]
+    locked[moved] = False
+    return corners, locked.sum(1) / 4.0, locked
 
 
-def _robust_line(pts: np.ndarray) -> tuple:
-    """(homogeneous line, number of inliers) fitted to points, refitting without far points."""
+_SIDE_T = np.linspace(0.25, 0.75, SIDE_SAMPLES)
+
+
+def _robust_offsets(t: np.ndarray, offset: np.ndarray, ok: np.ndarray) -> tuple:
+    """Fit each side's edge offsets (along its normal) as a straight line of the position t
+    along the side, ignoring far points: (offsets at t = 0 and t = 1 (R, 2), inliers (R,)).
+
+    All R sides at once (offset, ok: (R, m)): a median start, then two least-squares fits, each keeping the
+    points within 0.75 px of the line before it (the edge is straight; glyphs or a
+    neighbour's edge are not on it)."""
+    srt = np.sort(np.where(ok, offset, np.inf), axis=1)  # (R, m) the usable offsets first
+    cnt = ok.sum(1)
+    med = np.where(cnt > 0, srt[np.arange(len(srt)), np.maximum(cnt - 1, 0) // 2], 0.0)  # (R,) lower median
+    keep = ok & (np.abs(offset - med[:, None]) < 1.5)  # (4, m)
+    a, b = med, np.zeros(len(med))
     for _ in range(2):
-        vx, vy, x0, y0 = cv2.fitLine(pts.astype(np.float32), cv2.DIST_HUBER, 0, 0.01, 0.01).ravel()
-        dist = np.abs((pts - [x0, y0]) @ np.array([-vy, vx]))
-        keep = dist < 0.75
-        if keep.sum() < 5 or keep.all():
-            break
-        pts = pts[keep]
-    return np.array([-vy, vx, vy * x0 - vx * y0], dtype=np.float64), int(keep.sum())
+        wgt = keep.astype(np.float64)  # (4, m)
+        sw = wgt.sum(1) + 1e-9
+        tm = (wgt * t).sum(1) / sw  # (4,)
+        om = (wgt * offset).sum(1) / sw
+        var = (wgt * (t - tm[:, None]) ** 2).sum(1)
+        b = np.where(var > 1e-9, (wgt * (t - tm[:, None]) * (offset - om[:, None])).sum(1) / np.maximum(var, 1e-9), 0.0)
+        a = om - b * tm
+        fit = a[:, None] + b[:, None] * t  # (4, m)
+        keep = ok & (np.abs(offset - fit) < 0.75)
+    return np.stack([a, a + b], axis=1), keep.sum(1)
 
 
 def touches_border(quad: np.ndarray, w: int, h: int, margin: float) -> bool:

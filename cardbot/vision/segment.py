@@ -70,9 +70,10 @@ def fill_holes(mask: np.ndarray, min_thickness: float = 1.5) -> np.ndarray:
 
 
 def region_masks(lab: np.ndarray) -> tuple:
-    """(face mask, [masks of candidate card regions]), (h, w) uint8: the face mask cut along all
-    edges, and the face mask with holes filled cut along edges that are not those of the holes
-    (and the latter again for the strict face mask, when there is one).
+    """(face mask, face mask with its holes filled, [masks of candidate card regions]), (h, w)
+    uint8: the face mask cut along all edges, and the face mask with holes filled cut along
+    edges that are not those of the holes (and the latter again for the strict face mask,
+    when there is one).
 
     Low Canny thresholds so that a white card's border on a white table shows. The first mask
     is right for white tables; the second for court cards, whose thin white frame the first
@@ -81,38 +82,44 @@ def region_masks(lab: np.ndarray) -> tuple:
     """
     face, strict = _face_mask(lab)
     edges = cv2.Canny(cv2.GaussianBlur(lab[:, :, 0], (3, 3), 0), 12, 36, L2gradient=True)
-    out = _cut_masks(face, edges)
-    if strict is not None:
-        out += _cut_masks(strict, edges)[1:]
-    return face, out
-
-
-def _cut_masks(face: np.ndarray, edges: np.ndarray) -> list:
     kernel = np.ones((3, 3), np.uint8)
-    plain = face & ~cv2.dilate(_bridge_seams(edges, face), kernel)
+    filled = fill_holes(face, 0.0)
+    holes = cv2.dilate(filled & ~face, kernel)
+    outer_edges = edges & ~holes  # card borders and seams, not pips or court pictures
+    # one Hough pass per frame: the seam segments serve every mask below
+    seams = _seam_segments(outer_edges & cv2.erode(filled, kernel), edges.shape)
+    out = _cut_masks(face, filled, edges | seams, outer_edges | seams)
+    if strict is not None:
+        strict_filled = fill_holes(strict, 0.0)
+        strict_holes = cv2.dilate(strict_filled & ~strict, kernel)
+        out += _cut_masks(strict, strict_filled, edges | seams, (edges & ~strict_holes) | seams)[1:]
+    return face, filled, out
+
+
+def _cut_masks(face: np.ndarray, filled: np.ndarray, cuts: np.ndarray, outer_cuts: np.ndarray) -> list:
+    kernel = np.ones((3, 3), np.uint8)
+    plain = face & ~cv2.dilate(cuts, kernel)
     # court cards: every hole filled (glyphs too), cut along the edges away from the holes,
     # and small breaks closed, so the frame line and the glyphs near the border cannot cut the
     # thin white margin apart (touching cards this merges are split again by size or shape)
-    filled = fill_holes(face, 0.0)
-    holes = cv2.dilate(filled & ~face, kernel)
-    court = filled & ~cv2.dilate(_bridge_seams(edges & ~holes, filled), kernel)
+    court = filled & ~cv2.dilate(outer_cuts, kernel)
     court = fill_holes(cv2.morphologyEx(court, cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8)), 0.0)
     return [cv2.morphologyEx(m, cv2.MORPH_OPEN, kernel) for m in (plain, court)]
 
 
-def _bridge_seams(edges: np.ndarray, face: np.ndarray) -> np.ndarray:
-    """Edges plus straight segments drawn through dashed ones inside the face mask.
+def _seam_segments(inner: np.ndarray, shape: tuple) -> np.ndarray:
+    """(h, w) uint8: straight segments drawn through dashed edges (inner: the edge pixels
+    inside the face mask).
 
     Where two cards touch or one lies on another, the border between them is often only a
     faint, broken line; a probabilistic Hough transform joins its pieces so the cut is closed.
     """
-    inner = edges & cv2.erode(face, np.ones((3, 3), np.uint8))
-    h, w = edges.shape
+    h, w = shape
+    out = np.zeros(shape, np.uint8)
     min_len = max(12, int(0.03 * max(h, w)))
     segs = cv2.HoughLinesP(inner, 1, np.pi / 180, threshold=12, minLineLength=min_len, maxLineGap=8)
     if segs is None:
-        return edges
-    out = edges.copy()
+        return out
     for x1, y1, x2, y2 in segs.reshape(-1, 4):
         cv2.line(out, (int(x1), int(y1)), (int(x2), int(y2)), 255, 1)
     return out
