@@ -33,6 +33,7 @@ Scoring (each detection is matched to the nearest unmatched true card centre wit
 from __future__ import annotations
 
 import argparse
+import os
 import pickle
 import statistics
 import sys
@@ -43,6 +44,9 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
+# the steady state of a running detector (detect --watch, the REPL) identifies on torch; a
+# one-shot command identifies on numpy (no torch import), about 20 ms slower per frame
+os.environ.setdefault("CARDBOT_INFERENCE", "torch")
 sys.path.insert(0, str(ROOT))
 
 SEED_BASE = 700_000

@@ -21,6 +21,9 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
+# the steady state of a running detector (detect --watch, the REPL) identifies on torch; a
+# one-shot command identifies on numpy (no torch import), about 20 ms slower per frame
+os.environ.setdefault("CARDBOT_INFERENCE", "torch")
 sys.path.insert(0, str(ROOT))
 
 SIZES = ((1280, 720), (1920, 1080))

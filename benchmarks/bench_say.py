@@ -43,6 +43,8 @@ def main() -> None:
         args.runs, args.cold = 5, 1
     os.environ["CARDBOT_HOME"] = tempfile.mkdtemp(prefix="bench-say-")  # no user calibration or log
 
+    # warm: a running session (the REPL) infers on torch; cold: one `cardbot say`, on numpy (no torch import)
+    os.environ["CARDBOT_INFERENCE"] = "torch"
     cfg = AssistantConfig(camera=args.camera, arm="dry-run", weights=str(args.weights))
     t0 = time.perf_counter()
     with Assistant(cfg) as bot:
@@ -58,7 +60,8 @@ def main() -> None:
     outcome = first.refusal or "planned"
 
     cold = []
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    env = {k: v for k, v in os.environ.items() if k != "CARDBOT_INFERENCE"}
+    env["PYTHONPATH"] = str(ROOT)
     for _ in range(args.cold):
         t = time.perf_counter()
         p = subprocess.run([sys.executable, "-m", "cardbot", "say", args.instruction, "--camera", args.camera,
@@ -93,6 +96,8 @@ def main() -> None:
         f"Warm target met: {'yes' if med <= 100 else 'no'}; cold target met: "
         f"{'yes' if statistics.median(cold) <= 3 else 'no'}.",
         "`capture` on the virtual tabletop is rendering the frame (a real camera's read is a buffer copy).",
+        "Warm runs infer on torch (as the REPL does); the cold start is one `cardbot say`, which infers on numpy "
+        "and never imports torch.",
     ]
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text("\n".join(lines) + "\n", encoding="utf-8")

@@ -306,17 +306,17 @@ class Assistant:
         return plan_pick_place(cards[pick.index], place.target_mm, cal, others=others,
                                allow_stack=ip.wants_stack(instruction), start_pose=start_pose)
 
-    def cross_check(self, text: str, detections: tuple, out: ModelOutput) -> Optional[str]:
-        """The card cardbot.data.cards_solver (rules, no learning) would pick, or None when it cannot
-        tell; a second opinion shown to the user, never a replacement for the model's choice."""
+    def cross_check(self, text: str, detections: tuple, out: ModelOutput):
+        """What cardbot.data.cards_solver (rules, no learning) makes of the instruction on these cards:
+        its pick (a second opinion shown to the user, never a replacement for the model's choice), or
+        that the words fit several cards ("ambiguous": then cardbot refuses rather than guess)."""
         from .cards import UNKNOWN
         from .data.cards_solver import analyse
         from .data.scenes import PlacedCard
 
         cards = [PlacedCard(d.card, float(x), float(y))
                  for d, (x, y) in zip(detections, out.positions_board) if d.card != UNKNOWN]
-        answer = analyse(text, cards).answer
-        return answer.card if answer is not None and answer.card else None
+        return analyse(text, cards)
 
     def connect_arm(self) -> None:
         """Connect and check the arm is ready (no alarm); ArmError otherwise, nothing moved."""
@@ -398,7 +398,12 @@ class Assistant:
             pick, place = self.interpret(out, dets)
             state["pick"], state["place"] = pick, place
             lap("interpret")
-            second = self.cross_check(reading.text, dets, out)
+            analysis = self.cross_check(reading.text, dets, out)
+            if analysis.reason == "ambiguous":  # the model must not silently choose one of several
+                seen = ", ".join(card_name(d.card) for d in dets if d.card != "unknown")
+                raise ip.InterpretRefusal(f"more than one card fits what you said (the table has {seen}); say "
+                                          "which one, by its suit, colour or place (e.g. the left one)")
+            second = analysis.answer.card if analysis.answer is not None and analysis.answer.card else None
             if second is not None and second != pick.card:
                 warnings.append(f"the rule-based reader would pick the {card_name(second)}, the model picked the "
                                 f"{card_name(pick.card)}; the model's choice is used: check it")

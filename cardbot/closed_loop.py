@@ -256,6 +256,9 @@ class ClosedLoop:
         self.world = self.assistant = self.maker = self.calibration = None
 
     def open(self) -> "ClosedLoop":
+        import os
+
+        os.environ.setdefault("CARDBOT_INFERENCE", "torch")  # hundreds of trials: torch pays for its import
         from .calibration import check_rms
         from .calibration_walkthrough import Walkthrough, WalkthroughOptions
         from .sim.tabletop import default_camera

@@ -174,10 +174,14 @@ def test_named_card_not_on_table(home):
 
 @needs_weights
 def test_two_cards_of_one_rank(home):
-    # seed 1's deal has the 10 of spades and the 10 of diamonds; a Blocks model sees both as block 10
-    r = run("say", "move block 10 to the center", "--camera", "sim:1")
-    assert r.exit_code == 2
-    assert "two cards match: the 10 of" in r.output and "say which" in r.output
+    # seed 1's deal has two tens: "the 10" does not say which (a Blocks model sees both as block 10;
+    # a card model could pick either, so the rule-based reader's "ambiguous" makes cardbot refuse)
+    for text in ("move the 10 to the center", "move card 10 to the left of the 5"):
+        r = run("say", text, "--camera", "sim:1")
+        assert r.exit_code == 2, r.output
+        assert ("more than one card fits" in r.output or "two cards match" in r.output) and "say which" in r.output
+    r = run("say", "move the 10 of clubs to the center", "--camera", "sim:1", "--json")
+    assert json.loads(r.stdout.strip().splitlines()[-1])["refusal"] is None or "fits" not in r.output
 
 
 @needs_weights

@@ -48,6 +48,10 @@ def register(app: typer.Typer) -> None:
         from ..perception import Perception
 
         settings = settings_of(ctx).with_flags(camera=camera)
+        if watch:
+            import os
+
+            os.environ.setdefault("CARDBOT_INFERENCE", "torch")  # many frames: torch's import pays for itself
         with open_source(settings.camera, settings.frame_width_px, settings.frame_height_px) as source:
             perception = Perception.for_source(source, settings)
             if perception.calibration_note:

@@ -68,18 +68,40 @@ def corner_crops(image_bgr: np.ndarray, corners_px: np.ndarray, size_mm: tuple[f
 
 
 class Identifier:
-    """The corner-index classifier, loaded once from a weights file."""
+    """The corner-index classifier, loaded once from a weights file. It runs on numpy (no torch
+    import: a second faster start for one-shot commands) or, for long sessions where torch's
+    faster convolutions pay for its import, on torch: `backend` "numpy", "torch" or "auto" (the
+    CARDBOT_INFERENCE environment variable, else numpy)."""
 
-    def __init__(self, weights_path: str | Path = DEFAULT_WEIGHTS):
-        import torch
-
-        from .index_net import model_from_checkpoint
-
+    def __init__(self, weights_path: str | Path = DEFAULT_WEIGHTS, backend: str = "auto"):
         path = Path(weights_path)
         if not path.is_file():
             raise IdentifierWeightsError(
                 f"card-identifier weights not found at {path}; train them with "
                 "`cardbot train identifier --out weights/card-identifier.pt` or pass the right path")
+        self.path = path
+        if backend == "auto":
+            backend = inference_backend()
+        self.np_net = self.fast = None
+        if backend == "numpy":
+            from .. import torchfile
+            from .np_index_net import NpIndexNet, supports
+
+            try:
+                ckpt = torchfile.load(path)
+            except torchfile.TorchFileError as e:
+                raise IdentifierWeightsError(f"{path} is not usable card-identifier weights ({e}); retrain with "
+                                             "`cardbot train identifier`") from None
+            if isinstance(ckpt, dict) and supports(ckpt):
+                self.np_net, self.meta = NpIndexNet(ckpt), ckpt.get("meta", {})
+                return
+        self._load_torch(path)
+
+    def _load_torch(self, path: Path) -> None:
+        import torch
+
+        from .index_net import fused_for_inference, model_from_checkpoint
+
         try:
             ckpt = torch.load(path, map_location="cpu", weights_only=True)
             self.model = model_from_checkpoint(ckpt)
@@ -87,24 +109,33 @@ class Identifier:
             raise IdentifierWeightsError(f"{path} is not usable card-identifier weights "
                                          f"({type(e).__name__}: {e}); retrain with `cardbot train identifier`") from None
         self.meta = ckpt.get("meta", {})
-        self.path = path
-        from .index_net import fused_for_inference
-
         self.fast = fused_for_inference(self.model)  # what probabilities() runs
 
     def probabilities(self, crops_bgr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(N, H, W, 3) uint8 crops -> (rank probs (N, 14), suit probs (N, 5)), last = none."""
+        if len(crops_bgr) == 0:
+            return np.zeros((0, len(RANKS) + 1)), np.zeros((0, len(SUITS) + 1))
+        if self.np_net is not None:
+            return self.np_net.probabilities(crops_bgr)
         import torch
 
         from .index_net import normalise_crops
 
-        if len(crops_bgr) == 0:
-            return np.zeros((0, len(RANKS) + 1)), np.zeros((0, len(SUITS) + 1))
         with torch.inference_mode():
             x = normalise_crops(torch.from_numpy(np.ascontiguousarray(crops_bgr)))  # (N, 3, H, W)
             rank_logits, suit_logits = self.fast(x)
             return (torch.softmax(rank_logits, 1).numpy().astype(np.float64),
                     torch.softmax(suit_logits, 1).numpy().astype(np.float64))
+
+
+def inference_backend() -> str:
+    """"numpy" or "torch", from CARDBOT_INFERENCE (default numpy; anything else is a mistake)."""
+    import os
+
+    value = os.environ.get("CARDBOT_INFERENCE", "numpy").strip().lower() or "numpy"
+    if value not in ("numpy", "torch"):
+        raise IdentifierWeightsError(f"CARDBOT_INFERENCE={value!r}: use numpy or torch")
+    return value
 
 
 def pool_reading(rank_p: np.ndarray, suit_p: np.ndarray, min_confidence: float) -> CardReading:
@@ -132,6 +163,10 @@ def pool_reading(rank_p: np.ndarray, suit_p: np.ndarray, min_confidence: float) 
     return CardReading(card, confidence, r, s, index_seen)
 
 
-@lru_cache(maxsize=4)
 def load_identifier(weights_path: str = str(DEFAULT_WEIGHTS)) -> Identifier:
-    return Identifier(weights_path)
+    return _load_identifier(weights_path, inference_backend())
+
+
+@lru_cache(maxsize=4)
+def _load_identifier(weights_path: str, backend: str) -> Identifier:
+    return Identifier(weights_path, backend)

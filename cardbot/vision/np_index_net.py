@@ -59,26 +59,27 @@ class NpIndexNet:
         mean = flat.mean(1)
         std = np.maximum(flat.std(1, ddof=1), 0.02)  # torch's std is the unbiased one
         x = (x - mean[:, None, None, None]) / std[:, None, None, None]
-        z = x
+        z = np.ascontiguousarray(x.transpose(1, 0, 2, 3))  # (C, N, H, W): channels first for the products
         for stage in self.stages:
             if stage[0] == "conv":
                 z = np.maximum(_conv3x3(z, stage[1], stage[2]), 0)
             else:
-                b, c, h, w = z.shape
-                z = z[:, :, :h // 2 * 2, :w // 2 * 2].reshape(b, c, h // 2, 2, w // 2, 2).max(axis=(3, 5))
-        hidden = np.maximum(z.reshape(n, -1) @ self.fc[0].T + self.fc[1], 0)  # (N, hidden)
+                c, b, h, w = z.shape
+                z = z[:, :, :h // 2 * 2, :w // 2 * 2].reshape(c, b, h // 2, 2, w // 2, 2).max(axis=(3, 5))
+        feats = z.transpose(1, 0, 2, 3).reshape(n, -1)  # (N, C*H*W) in torch's flatten order
+        hidden = np.maximum(feats @ self.fc[0].T + self.fc[1], 0)  # (N, hidden)
         rank = hidden @ self.rank[0].T + self.rank[1]
         suit = hidden @ self.suit[0].T + self.suit[1]
         return softmax(rank, 1).astype(np.float64), softmax(suit, 1).astype(np.float64)
 
 
 def _conv3x3(x: np.ndarray, w: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """x (N, C, H, W), w (O, C, 3, 3), stride 1, zero padding 1 -> (N, O, H, W), one matrix product."""
-    n, c, h, wd = x.shape
+    """x (C, N, H, W), w (O, C, 3, 3), stride 1, zero padding 1 -> (O, N, H, W), one matrix product."""
+    c, n, h, wd = x.shape
     xp = np.pad(x, ((0, 0), (0, 0), (1, 1), (1, 1)))
-    cols = np.empty((n, h, wd, c, 3, 3), dtype=x.dtype)
+    cols = np.empty((c, 3, 3, n, h, wd), dtype=x.dtype)
     for i in range(3):
         for j in range(3):
-            cols[..., i, j] = xp[:, :, i:i + h, j:j + wd].transpose(0, 2, 3, 1)
-    out = cols.reshape(n * h * wd, c * 9) @ w.reshape(w.shape[0], -1).T + b  # (N*H*W, O)
-    return out.reshape(n, h, wd, -1).transpose(0, 3, 1, 2)
+            cols[:, i, j] = xp[:, :, i:i + h, j:j + wd]
+    out = w.reshape(w.shape[0], -1) @ cols.reshape(c * 9, -1) + b[:, None]  # (O, N*H*W)
+    return out.reshape(-1, n, h, wd)
