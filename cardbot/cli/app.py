@@ -62,6 +62,10 @@ train_identifier_cmd.add_to(train_cmd.train_app)
 train_cmd.register(app)
 eval_cmd.register(app)
 data_cards_cmd.add_to(data_cmd.data_app)
+from . import baselines_cmd, data_synthetic_cmd  # noqa: E402
+data_synthetic_cmd.add_to(data_cmd.data_app)
+baselines_cmd.add_train(train_cmd.train_app)
+baselines_cmd.add_eval(eval_cmd.eval_app)
 data_cmd.register(app)
 from . import replay_cmd, repl_cmd, say_cmd  # noqa: E402
 say_cmd.register(app)

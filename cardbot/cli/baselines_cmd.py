@@ -1,0 +1,136 @@
+"""`cardbot train baseline MODEL DATASET` and `cardbot eval synthetic FILE` / `cardbot eval
+baseline DATASET FILE`: the models of Table I by name (see cardbot/model/baselines)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+
+from ..errors import BadInput
+from .common import err, out
+
+
+def add_train(train_app: typer.Typer) -> None:
+    """Add `baseline` to the `train` sub-app."""
+
+    @train_app.command("baseline")
+    def baseline(
+        model: Annotated[str, typer.Argument(help="center, random, lstm, lstm-cnn, lstm-cnn-sa, lstm-unet, "
+                                                  "rnn-noattn-noground, lstm-attn-noground, lang-fcnet, lang-unet")],
+        dataset: Annotated[str, typer.Argument(help="synthetic or blocks")],
+        data: Annotated[Path, typer.Option("--data", help="Folder of the dataset (cardbot data synthetic --out / the Blocks files).")],
+        out_path: Annotated[Path, typer.Option("--out", help="Checkpoint to write.")] = Path("baseline.pt"),
+        epochs: Annotated[int, typer.Option("--epochs", help="Passes over the training split.")] = 10,
+        budget: Annotated[float, typer.Option("--budget", help="Wall-clock seconds at most (0: no limit).")] = 0.0,
+        batch_size: Annotated[int, typer.Option("--batch-size")] = 64,
+        max_train: Annotated[int, typer.Option("--max-train", help="Use only the first N training examples (0: all).")] = 0,
+        seed: Annotated[int, typer.Option("--seed")] = 0,
+        threads: Annotated[int, typer.Option("--threads", help="torch threads (the machine is shared: keep 1).")] = 1,
+        device: Annotated[str, typer.Option("--device", help="cpu or cuda.")] = "cpu",
+    ) -> None:
+        """Train one model of Table I; keep the best epoch on the validation split."""
+        from ..model.baselines.train import TrainSettings, check_model_name, save, train
+
+        check_model_name(model)
+        if epochs < 1 or batch_size < 1:
+            raise BadInput("--epochs and --batch-size must be at least 1")
+        settings = TrainSettings(epochs=epochs, batch_size=batch_size, max_seconds=budget or float("inf"),
+                                 max_train=max_train, seed=seed, threads=threads, device=_device(device))
+        result = train(model, dataset, data, settings, log=err.print)
+        save(result, model, dataset, out_path, settings)
+        m = result.val_metrics
+        out.print(f"{model} on {dataset}: {result.epochs:.2f} epochs in {result.seconds:.0f} s; validation start "
+                  f"MSE {m['start']['mse']:.4f} TA {m['start']['ta']:.2%}"
+                  + (f", end MSE {m['end']['mse']:.4f} TA {m['end']['ta']:.2%}" if m["end"] else "") + f" -> {out_path}")
+
+
+def _device(name: str) -> str:
+    import torch
+
+    if name.startswith("cuda") and not torch.cuda.is_available():
+        raise BadInput("--device cuda: no CUDA device here; use --device cpu")
+    if not (name == "cpu" or name.startswith("cuda")):
+        raise BadInput(f"--device must be cpu or cuda, not {name!r}")
+    return name
+
+
+def score_file(dataset: str, file: Path, weights: Optional[Path], model: Optional[str]) -> dict:
+    """Metrics of a model (trained weights, or an untrained Center/Random) on a labelled file."""
+    import torch
+
+    from ..model.baselines.data import build_vocab, encode, spec_for, synthetic_examples
+    from ..model.baselines.train import build, evaluate, load_any
+
+    torch.set_num_threads(1)
+    if dataset == "synthetic":
+        from ..data.synthetic import read_synthetic
+
+        examples = synthetic_examples(read_synthetic(file))
+    elif dataset == "blocks":
+        from ..data.blocks import load_blocks
+
+        examples = load_blocks(file)
+    else:
+        raise BadInput(f"unknown dataset {dataset!r}; use synthetic or blocks")
+    if weights is not None:
+        net, vocab, meta = load_any(weights, dataset)
+        if model is not None and meta.get("model") != model:
+            raise BadInput(f"{weights} holds {meta.get('model')!r}, not --model {model!r}")
+    elif model is not None:
+        vocab = build_vocab(examples)  # an untrained model reads no words; any vocabulary will do
+        net = build(model, spec_for(dataset, vocab))
+        if getattr(net, "trainable", True):
+            raise BadInput(f"{model} must be trained first: `cardbot train baseline {model} {dataset} "
+                           "--data DIR --out W.pt`, then pass --weights W.pt")
+    else:
+        raise BadInput("give --weights W (a trained checkpoint) or --model center|random")
+    data, unknown = encode(examples, vocab, net.spec.n_identities)
+    if unknown:
+        err.print(f"{len(unknown)} unknown word(s) became <unk>: {', '.join(sorted(set(unknown))[:12])}")
+    return evaluate(net, data)
+
+
+def _show(metrics: dict, title: str, as_json: bool) -> None:
+    if as_json:
+        print(json.dumps(metrics))
+        return
+    from rich.table import Table
+
+    table = Table(title=title)
+    for col in ("point", "MSE", "TA", "mean dist (blocks)"):
+        table.add_column(col)
+    for point in ("start", "end"):
+        m = metrics[point]
+        if m is not None:
+            table.add_row(point, f"{m['mse']:.4f}", f"{m['ta']:.2%}", f"{m['mean_blocks']:.3f}")
+    out.print(table)
+
+
+def add_eval(eval_app: typer.Typer) -> None:
+    """Add `synthetic` and `baseline` to the `eval` sub-app."""
+
+    @eval_app.command("synthetic")
+    def synthetic(
+        file: Annotated[Path, typer.Argument(help="A synthetic scene file (cardbot data synthetic).")],
+        weights: Annotated[Optional[Path], typer.Option("--weights", help="A baseline or Lang-UNet checkpoint.")] = None,
+        model: Annotated[Optional[str], typer.Option("--model", help="Model name (center and random need no weights).")] = None,
+        as_json: Annotated[bool, typer.Option("--json", help="Print JSON for scripts.")] = False,
+    ) -> None:
+        """Start MSE and tolerable accuracy (|dx|, |dy| < 0.05) on synthetic scenes."""
+        metrics = score_file("synthetic", file, weights, model)
+        _show(metrics, f"{file.name}: {metrics['n']} instructions ({weights.name if weights else model})", as_json)
+
+    @eval_app.command("baseline")
+    def baseline(
+        dataset: Annotated[str, typer.Argument(help="synthetic or blocks")],
+        file: Annotated[Path, typer.Argument(help="A synthetic .jsonl or a Blocks .json.gz file.")],
+        model: Annotated[str, typer.Option("--model", help="Model name.")],
+        weights: Annotated[Optional[Path], typer.Option("--weights", help="Its checkpoint (not for center, random).")] = None,
+        as_json: Annotated[bool, typer.Option("--json", help="Print JSON for scripts.")] = False,
+    ) -> None:
+        """Any model of Table I on a labelled file of either dataset."""
+        metrics = score_file(dataset, file, weights, model)
+        _show(metrics, f"{file.name}: {metrics['n']} instructions ({model})", as_json)

@@ -1,0 +1,74 @@
+"""benchmarks/table1.py --smoke: every row of Table I trains, is scored and is written beside the
+paper's numbers; a second run loads the checkpoints instead of training again."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+
+from cardbot.model.baselines import MODELS, TITLES
+
+WATCHDOG_S = 240
+SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "table1.py"
+
+
+@pytest.fixture(autouse=True)
+def keep_threads():
+    """table1.main sets torch's thread count (to 1 by default); give the next test its own back."""
+    import torch
+
+    before = torch.get_num_threads()
+    yield
+    torch.set_num_threads(before)
+
+
+def _table1():
+    spec = importlib.util.spec_from_file_location("table1", SCRIPT)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_smoke_writes_every_row_beside_the_paper(tmp_path, shared_dir):
+    blocks = shared_dir / "data" / "blocks"
+    if not (blocks / "trainset.json.gz").is_file():
+        pytest.skip("no Blocks corpus in the shared folder")
+    t1 = _table1()
+    out = tmp_path / "table1.md"
+    args = ["--smoke", "--out", str(out), "--weights-dir", str(tmp_path / "w"), "--blocks-dir", str(blocks)]
+    t1.main(args)
+    text = out.read_text()
+    assert "SMOKE" in text
+    results = text.split("## Training")[0]
+    rows = {line.split(" | ")[0].lstrip("| "): line for line in results.splitlines() if line.startswith("| ")}
+    for name in MODELS:
+        row = rows[TITLES[name]]
+        paper_b, paper_s = t1.PAPER_BLOCKS[name], t1.PAPER_SYNTHETIC[name]
+        assert f"/ {paper_b[0]:.4f}" in row and f"/ {paper_b[3]:.2f}" in row and f"/ {paper_s[1]:.2f}" in row
+        assert "- /" not in row  # cardbot's number is there for every cell
+    cells = json.loads(out.with_suffix(".json").read_text())["cells"]
+    assert len(cells) == 2 * len(MODELS)
+    for c in cells:
+        assert 0.0 <= c["metrics"]["start"]["ta"] <= 1.0 and c["metrics"]["n"] == t1.SMOKE_N
+        assert (c["metrics"]["end"] is None) == (c["dataset"] == "synthetic")
+    trained = {c["model"] for c in cells if c["epochs"] == 1.0}
+    assert trained == set(MODELS) - {"center", "random"}
+    assert sorted(p.name for p in (tmp_path / "w").iterdir()) == sorted(
+        f"{d}-{m}.pt" for d in ("blocks", "synthetic") for m in trained)
+
+    # the second run loads what the first trained, and scores the same
+    t1.main(args[:-2] + ["--blocks-dir", str(blocks), "--models", "lstm,lang-unet", "--out", str(tmp_path / "again.md")])
+    again = json.loads((tmp_path / "again.json").read_text())["cells"]
+    assert all(c["loaded"] for c in again)
+    first = {(c["dataset"], c["model"]): c["metrics"] for c in cells}
+    assert all(c["metrics"] == first[(c["dataset"], c["model"])] for c in again)
+
+
+def test_rejects_an_unknown_model(tmp_path):
+    from cardbot.errors import BadInput
+
+    with pytest.raises(BadInput, match="unknown model"):
+        _table1().main(["--smoke", "--models", "lstm,gpt", "--out", str(tmp_path / "x.md")])
