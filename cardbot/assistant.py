@@ -49,6 +49,7 @@ class AssistantConfig:
     arm_from_default: bool = True  # the arm was not configured (dry-run by default: say so)
     min_pick_mass: float = ip.MIN_PICK_MASS
     sim_time_scale: float = 50.0  # simulated arm speed-up
+    align_place: bool = True  # snap the model's place to the cards' layout when it is close (interpret.align_place)
 
     @classmethod
     def from_settings(cls, settings) -> "AssistantConfig":
@@ -100,11 +101,13 @@ class Place:
     target_mm: tuple[float, float]
     target_px: tuple[float, float]
     mass: float
+    aligned_mm: float = 0.0  # how far the model's own point was from the layout spot used (0: not aligned)
 
     def to_json(self) -> dict:
         return {"target_board": [round(v, 4) for v in self.target_board],
                 "target_mm": [round(v, 2) for v in self.target_mm],
-                "target_px": [round(v, 2) for v in self.target_px], "mass": round(self.mass, 4)}
+                "target_px": [round(v, 2) for v in self.target_px], "mass": round(self.mass, 4),
+                "aligned_mm": round(self.aligned_mm, 2)}
 
 
 @dataclass(frozen=True)
@@ -292,8 +295,13 @@ class Assistant:
         det = detections[choice.index]
         pick = Pick(det.card, tuple(det.center_px), tuple(det.center_mm), choice.mass, choice.index)
         spot = ip.place_point(out.end_board, out.heat_end, grid, self.calibration.pitch_mm)
-        px = self.calibration.table_to_px(np.array([spot.target_mm]))[0]
-        return pick, Place(spot.target_board, spot.target_mm, (float(px[0]), float(px[1])), spot.mass)
+        target_mm, aligned = spot.target_mm, 0.0
+        if self.config.align_place:
+            centers = np.array([d.center_mm for d in detections], dtype=np.float64).reshape(-1, 2)
+            target_mm, aligned = ip.align_place(spot.target_mm, centers, choice.index, self.calibration.pitch_mm)
+        board = tuple(float(v) for v in ip.board_positions(np.array([target_mm]), self.calibration.pitch_mm)[0])
+        px = self.calibration.table_to_px(np.array([target_mm]))[0]
+        return pick, Place(board, target_mm, (float(px[0]), float(px[1])), spot.mass, aligned)
 
     def plan(self, pick: Pick, place: Place, detections: tuple, instruction: str) -> Plan:
         cal = self.calibration
@@ -435,15 +443,32 @@ def _sim_world(seed: int, width_px: int, height_px: int, time_scale: float):
 
 
 def reachable_deal(seed: int, cal: Calibration, camera):
-    """The seed's deal with every card centre inside the calibration's task area, so a new user's
-    first instructions are not all refused as out of reach (`cardbot detect --camera sim:N`
-    deals over the whole view instead)."""
+    """The seed's table with a few cards laid out as a person would for the arm: on slots one card
+    pitch apart inside the calibration's task area, some slots left free, so "left of", "above"
+    and the like have somewhere to go (`cardbot detect --camera sim:N` deals over the whole view)."""
+    from .cards import ALL_CODES
+    from .sim.scene import CardPlacement
     from .sim.tabletop import random_scene
 
     area = np.asarray(cal.task_area_mm, dtype=np.float64)  # (K, 2)
-    span = area.max(axis=0) - area.min(axis=0)  # (2,) mm
-    area_mm = (float(span[0] + cal.card_size_mm[0]), float(span[1] + cal.card_size_mm[1]))
-    return random_scene(seed, layout="scatter", camera=camera, area_mm=area_mm, cut_probability=0.0)
+    lo, hi = area.min(axis=0), area.max(axis=0)
+    centre, pitch = (lo + hi) / 2, np.asarray(cal.pitch_mm, dtype=np.float64)
+    half_slots = np.floor((hi - lo) / 2 / pitch + 1e-9).astype(int)  # slots either side of the centre, per axis
+    slots = [centre + pitch * np.array([i, j]) for i in range(-half_slots[0], half_slots[0] + 1)
+             for j in range(-half_slots[1], half_slots[1] + 1)]
+    if half_slots[1] == 0 and len(slots) < 4:  # a shallow area: one row
+        slots = [centre + pitch * np.array([i, 0]) for i in range(-half_slots[0], half_slots[0] + 1)]
+    if half_slots[1] >= 0 and (hi - lo)[1] >= pitch[1]:  # two rows fit: put them half a pitch either side
+        slots = [centre + pitch * np.array([i, j - 0.5]) for i in range(-half_slots[0], half_slots[0] + 1)
+                 for j in (0, 1)]
+    rng = np.random.default_rng([seed, 0xDEA1])
+    n = int(min(len(slots) - 2, rng.integers(3, 5))) if len(slots) > 3 else len(slots)
+    chosen = rng.choice(len(slots), size=max(n, 1), replace=False)
+    codes = rng.choice(len(ALL_CODES), size=len(chosen), replace=False)
+    cards = [CardPlacement(ALL_CODES[int(k)], tuple(float(v) for v in slots[int(i)] + rng.uniform(-4, 4, 2)),
+                           float(rng.normal(0.0, 3.0))) for i, k in zip(chosen, codes)]
+    table = random_scene(seed, layout="scatter", camera=camera, cut_probability=0.0)
+    return table.with_cards(cards)
 
 
 def _calibration(config: AssistantConfig, source, world) -> tuple[Calibration, str]:

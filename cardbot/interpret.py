@@ -265,6 +265,38 @@ def place_point(end_board: Sequence[float], heat_end: np.ndarray, grid, pitch_mm
     return PlaceChoice((float(point[0, 0]), float(point[0, 1])), (float(target_mm[0]), float(target_mm[1])), mass)
 
 
+ALIGN_STEPS = (0.5, 1.0, 1.5, 2.0)  # card pitches: "half a card", "one space", "one and a half", "two spaces"
+ALIGN_RADIUS = 0.25  # pitches: a model point this close to a layout spot means that spot
+
+
+def align_place(target_mm: Sequence[float], centers_mm: np.ndarray, moved: int,
+                pitch_mm: tuple[float, float], radius: float = ALIGN_RADIUS) -> tuple[tuple[float, float], float]:
+    """The layout spot the model's place stands for, and how far the model's point was from it (mm).
+
+    People place cards square to each other: "left of the 5" means one pitch left of the 5 and level
+    with it, "between" the middle of two cards. The model finds the relation but its point can be
+    a centimetre or two off (its grid has one cell per pitch); a spot at whole or half pitches in
+    the eight directions from a card (the moved card included: "one space left"), or midway between
+    two other cards, within `radius` pitches of the model's point replaces it. Otherwise the
+    model's point stands, unchanged (distance 0)."""
+    p = np.asarray(target_mm, dtype=np.float64)
+    pitch = np.asarray(pitch_mm, dtype=np.float64)
+    centres = np.asarray(centers_mm, dtype=np.float64).reshape(-1, 2)  # (N, 2)
+    dirs = np.array([(dx, dy) for dx in (-1, 0, 1) for dy in (-1, 0, 1) if dx or dy], dtype=np.float64)  # (8, 2)
+    steps = dirs[None, :, None, :] * np.asarray(ALIGN_STEPS)[None, None, :, None] * pitch  # (1, 8, S, 2)
+    spots = (centres[:, None, None, :] + steps).reshape(-1, 2)  # (N*8*S, 2)
+    others = [i for i in range(len(centres)) if i != moved]
+    mids = [(centres[i] + centres[j]) / 2 for k, i in enumerate(others) for j in others[k + 1:]]
+    if mids:
+        spots = np.concatenate([spots, np.array(mids)])
+    d = np.linalg.norm((spots - p) / pitch, axis=1)  # in pitches
+    best = int(np.argmin(d))
+    if d[best] > radius:
+        return (float(p[0]), float(p[1])), 0.0
+    spot = spots[best]
+    return (float(spot[0]), float(spot[1])), float(np.hypot(*(spot - p)))
+
+
 def board_positions(centers_mm: np.ndarray, pitch_mm: tuple[float, float]) -> np.ndarray:
     """(N, 2) table mm -> (N, 2) board units."""
     if len(centers_mm) == 0:

@@ -125,3 +125,22 @@ def test_place_point_maps_board_to_table_mm():
 def test_stack_words():
     assert ip.wants_stack("put the 7 on top of the 3")
     assert not ip.wants_stack("put the 7 above the 3")
+
+
+def test_align_place_squares_a_near_miss_and_leaves_a_far_one():
+    from cardbot.interpret import align_place
+
+    pitch = (73.0, 98.0)
+    cards = np.array([[0.0, 0.0], [200.0, 0.0], [0.0, -98.0]])  # the moved card is index 2
+    # 9 mm and 6 mm off "one pitch left of card 0": that spot
+    (x, y), off = align_place((-64.0, 6.0), cards, 2, pitch)
+    assert (x, y) == (-73.0, 0.0) and off == pytest.approx(np.hypot(9, 6))
+    # midway between the two other cards
+    (x, y), _ = align_place((101.0, 4.0), cards, 2, pitch)
+    assert (x, y) == (100.0, 0.0)
+    # nowhere near a layout spot (0.3 pitch from the nearest): the model's point stands
+    (x, y), off = align_place((-20.0, 30.0), cards, 2, pitch)
+    assert (x, y) == (-20.0, 30.0) and off == 0.0
+    # the moved card's own spot is not a target, but steps from it are ("one space left")
+    (x, y), _ = align_place((-70.0, -95.0), cards, 2, pitch)
+    assert (x, y) == (-73.0, -98.0)

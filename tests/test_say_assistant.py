@@ -53,16 +53,19 @@ def test_reachable_deal_stays_in_the_task_area():
 
 
 def _chosen_move(bot):
-    """The 5 of hearts on deal 8, and a free, reachable spot chosen here (not by the model), so
-    plan -> execute -> verify is tested whatever the weights predict."""
+    """A card of the deal and a free, reachable spot chosen here (not by the model): one of the
+    deal's layout slots no card lies on, so plan -> execute -> verify is tested whatever the
+    weights predict."""
     from cardbot.assistant import Pick, Place
 
-    dets = bot.detect(bot.capture())
-    i = next(k for k, d in enumerate(dets) if d.card == "5h")
-    pick = Pick("5h", dets[i].center_px, dets[i].center_mm, 1.0, i)
-    target_mm = (60.0, -20.0)
-    px = bot.calibration.table_to_px([target_mm])[0]
-    return dets, pick, Place((0.0, 0.0), target_mm, (float(px[0]), float(px[1])), 1.0)
+    dets = [d for d in bot.detect(bot.capture()) if d.card != "unknown"]
+    i = 0
+    pick = Pick(dets[i].card, dets[i].center_px, dets[i].center_mm, 1.0, i)
+    px, py = bot.calibration.pitch_mm
+    slots = [(x * px, y * py / 2) for x in (-1, 0, 1) for y in (-1, 1)]
+    target_mm = next(s for s in slots if all(np.hypot(*np.subtract(s, d.center_mm)) > 40 for d in dets))
+    tpx = bot.calibration.table_to_px([target_mm])[0]
+    return dets, pick, Place((0.0, 0.0), target_mm, (float(tpx[0]), float(tpx[1])), 1.0)
 
 
 @needs_weights
@@ -70,8 +73,11 @@ def test_stages_in_dry_run(home):
     with Assistant(AssistantConfig(camera="sim:8", weights=str(WEIGHTS))) as bot:
         with pytest.raises(BadInput):
             bot.say("   ")
-        r = bot.say("move the 5 up")
-        assert r.pick is None or r.pick.card == "5h"
+        from cardbot.planner import card_name
+
+        code = next(d.card for d in bot.detect(bot.capture()) if d.card != "unknown")
+        r = bot.say(f"move the {card_name(code)} up")
+        assert r.pick is None or r.pick.card == code
         assert r.model.heat_start.shape == (13, 13)
         assert r.model.attention.shape[0] == bot.loaded.model.config.heads
         assert r.result["moved"] is False and any("dry run" in n for n in r.notes)
@@ -89,7 +95,7 @@ def test_plan_execute_verify_in_the_sim_world(home):
         res = bot.execute(plan)
         assert res.ok and res.steps_done == 7
         truth = {c.code: c.center_mm for c in bot.world.scene.cards}
-        assert truth["5h"] == pytest.approx(place.target_mm, abs=1.5)  # the card really is there
+        assert truth[pick.card] == pytest.approx(place.target_mm, abs=1.5)  # the card really is there
         v = bot.verify(plan)
         # verify measures with the detector, so its error includes the detector's (a few mm here)
         assert v.found and v.error_mm == pytest.approx(np.hypot(*np.subtract(v.center_mm, place.target_mm)))
