@@ -242,3 +242,18 @@ def test_locked_session_log_moves_nothing(home):
     assert "--no-log" in r.output and "done:" not in r.output
     r = run("say", "move the 5 up", "--camera", "sim:8", "--no-log")
     assert r.exit_code in (0, 2) and "cards seen" in r.output and interactions(home) == []
+
+
+def test_the_readme_first_command_prints_a_plan(home):
+    """The README's main command, as a new user runs it (a real process, default deal, dry run)."""
+    import re
+    import shlex
+
+    readme = (Path(__file__).resolve().parent.parent / "README.md").read_text()
+    block = re.search(r"<!-- main-command -->\s*```bash\n(.+?)\n```", readme, re.S).group(1)
+    argv = shlex.split(block.split("&&")[-1].strip())
+    assert argv[:2] == ["cardbot", "say"]
+    p = subprocess.run([sys.executable, "-m", "cardbot", *argv[1:], "--no-log"], capture_output=True, text=True,
+                       timeout=120, env={**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parent.parent)})
+    assert p.returncode == 0, p.stdout[-1500:] + p.stderr[-1500:]
+    assert "plan:" in p.stdout and "dry run" in p.stdout and "refused" not in p.stdout
