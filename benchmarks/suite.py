@@ -39,7 +39,8 @@ class Entry:
 
 ENTRIES = (
     Entry("detect", "Detection accuracy and time (500 virtual scenes, 720p)",
-          ("benchmarks/bench_detect.py", "--out", "{out}"), ("benchmarks/bench_detect.py", "--quick", "--out", "{out}"),
+          ("benchmarks/bench_detect.py", "--pile", "100", "--out", "{out}"),
+          ("benchmarks/bench_detect.py", "--quick", "--out", "{out}"),
           "detect.md"),
     Entry("detect_speed", "Detection time per frame, 720p and 1080p",
           ("benchmarks/bench_detect_speed.py", "--out", "{out}"),
@@ -94,13 +95,13 @@ def _machine() -> str:
 
 def run_entry(e: Entry, results: Path, quick: bool, timeout_s: float) -> dict:
     out = results / e.out
-    argv = [a.replace("{out}", str(out)) for a in (e.quick if quick else e.full)]
+    shown_out = os.path.relpath(out, ROOT) if out.resolve().is_relative_to(ROOT) else str(out)  # as a user types it
+    argv = [a.replace("{out}", shown_out) for a in (e.quick if quick else e.full)]
     env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     t0 = time.perf_counter()
     proc = subprocess.run([PY, *argv], cwd=ROOT, env=env, capture_output=True, text=True, timeout=timeout_s)
     took = time.perf_counter() - t0
-    shown = " ".join(a if a != str(out) else str(Path(os.path.relpath(out, ROOT))) for a in argv)
-    return {"title": e.title, "command": ("python " if argv[0] != "-m" else "python ") + shown, "seconds": round(took, 1),
+    return {"title": e.title, "command": "python " + " ".join(argv), "seconds": round(took, 1),
             "date": dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds"), "commit": _commit(),
             "machine": _machine(), "returncode": proc.returncode, "quick": quick,
             "error": "" if proc.returncode == 0 else (proc.stderr or proc.stdout)[-600:], "file": e.out}

@@ -168,19 +168,19 @@ def test_named_card_not_on_table(home):
     r = run("say", "move card 7 one space left", "--camera", "sim:8", "--json")
     assert r.exit_code == 2
     obj = json.loads(r.stdout.strip().splitlines()[-1])
-    assert obj["refusal"].startswith("I don't see card 7: the table has 5h")
+    assert obj["refusal"].startswith("I don't see card 7: the table has ") and "7" not in obj["refusal"][34:]
     assert obj["pick"] is None and obj["plan"] == []
 
 
 @needs_weights
 def test_two_cards_of_one_rank(home):
-    # seed 1's deal has two tens: "the 10" does not say which (a Blocks model sees both as block 10;
+    # seed 19's deal has two tens: "the 10" does not say which (a Blocks model sees both as block 10;
     # a card model could pick either, so the rule-based reader's "ambiguous" makes cardbot refuse)
     for text in ("move the 10 to the center", "move card 10 to the left of the 5"):
-        r = run("say", text, "--camera", "sim:1")
+        r = run("say", text, "--camera", "sim:19")
         assert r.exit_code == 2, r.output
         assert ("more than one card fits" in r.output or "two cards match" in r.output) and "say which" in r.output
-    r = run("say", "move the 10 of clubs to the center", "--camera", "sim:1", "--json")
+    r = run("say", "move the 10 of hearts to the center", "--camera", "sim:19", "--json")
     assert json.loads(r.stdout.strip().splitlines()[-1])["refusal"] is None or "fits" not in r.output
 
 
