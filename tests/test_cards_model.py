@@ -8,7 +8,7 @@ from cardbot.cards import ALL_CODES, UNKNOWN
 from cardbot.interpret import InterpretRefusal, adapt_instruction, identity_encoding
 from cardbot.language import Vocabulary
 from cardbot.model import card_identity as ci
-from cardbot.model.grid import SceneObject, SceneTensors
+from cardbot.model.grid import SceneTensors
 from cardbot.model.lang_unet import LangUNet, LangUNetConfig
 from cardbot.training.augment import AugmentConfig, Augmenter
 from cardbot.training.encode import EncodedSet, encode_tokens

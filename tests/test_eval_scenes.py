@@ -5,14 +5,13 @@ import json
 import math
 
 import pytest
-import torch
 import typer
 from typer.testing import CliRunner
 
 from cardbot.cli import eval_cmd
 from cardbot.cli.common import new_app
 from cardbot.data.cards_corpus import make_records
-from cardbot.data.scenes import read_scenes, write_scenes
+from cardbot.data.scenes import write_scenes
 from cardbot.evaluate import TOLERANCE, metrics_json
 from cardbot.model import card_identity as ci
 from cardbot.paths import PROJECT_ROOT

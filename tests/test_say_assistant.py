@@ -148,7 +148,7 @@ def test_camera_gone_mid_run_is_one_clear_error_and_nothing_moves(home, tmp_path
     with Assistant(cfg) as bot:
         first = bot.say(INSTRUCTION)
         assert first.detections and first.result["moved"] is False
-        for p in folder.iterdir():
-            p.unlink()
+        for image in folder.iterdir():
+            image.unlink()
         with pytest.raises(CameraUnavailable, match=str(folder.name)):
             bot.say(INSTRUCTION)

@@ -51,7 +51,6 @@ def blocks(
 
     from ..data.blocks import file_hash, load_blocks, split_path
     from ..paths import data_dir
-    from ..training.augment import AugmentConfig
     from ..training.loop import TrainConfig, train
 
     if device not in ("cpu", "cuda"):
