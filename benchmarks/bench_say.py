@@ -32,8 +32,8 @@ STAGES = ("capture", "detect", "model", "interpret", "plan", "refused")  # "refu
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--weights", type=Path, default=default_weights_path())
-    ap.add_argument("--camera", default="sim:8")
-    ap.add_argument("--instruction", default="move the 5 a little to the right")
+    ap.add_argument("--camera", default="sim")
+    ap.add_argument("--instruction", default="put the jack of clubs above the ten of spades")  # the README's
     ap.add_argument("--runs", type=int, default=30)
     ap.add_argument("--cold", type=int, default=3)
     ap.add_argument("--quick", action="store_true", help="5 warm runs, 1 cold start")

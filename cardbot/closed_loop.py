@@ -32,6 +32,7 @@ from .geometry import board_to_table
 CARD_COUNTS = (2, 3, 3, 4, 4, 5, 6)  # cards per deal: a Dobot reaches about five cards' worth of table
 VIEW_MARGIN_PX = 12.0  # every dealt card lies at least this far inside the frame
 PLACE_OK_MM = 10.0  # the paper's criterion: placed within 1 cm of the target
+REACH_MARGIN_MM = 5.0  # dealt cards and targets lie this far inside the task area
 
 
 @dataclass(frozen=True)
@@ -121,8 +122,9 @@ class TrialMaker:
         return board_to_table(np.asarray(xy_board, dtype=np.float64).reshape(-1, 2), self.cal.pitch_mm)
 
     def reachable(self, xy_board) -> bool:
+        """Inside the task area by REACH_MARGIN_MM (a point on its edge is one rounding from outside)."""
         p = self.table_mm(xy_board)[0]
-        return bool(np.all(p >= self.area_lo_mm) and np.all(p <= self.area_hi_mm))
+        return bool(np.all(p >= self.area_lo_mm + REACH_MARGIN_MM) and np.all(p <= self.area_hi_mm - REACH_MARGIN_MM))
 
     def in_view(self, xy_board) -> bool:
         """The whole card (its four corners) inside the frame by VIEW_MARGIN_PX."""

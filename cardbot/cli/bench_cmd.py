@@ -140,13 +140,17 @@ def _write_report(path: Path, summary, results, shown, image, trials, seed, bloc
              f"| faults | {s.faults} | 0 |", "",
              "By source: " + "; ".join(f"{k}: {v['trials']} trials, right card {v['right_card']}, within 10 mm "
                                       f"{v['within_10mm']}, refused {v['refused']}" for k, v in s.by_source.items()), ""]
-    refused = [r for r in results if r.outcome in ("refused", "fault")]
+    refused = [r for r in results if r.outcome in ("refused", "fault") and not r.trial.impossible]
     if refused:
-        lines += ["## Refusals and faults (first 30)", "", "| # | instruction | card | said |", "|---|---|---|---|"]
+        lines += ["## Refusals and faults of instructions that could be done (first 30)", "",
+                  "| # | instruction | card | said |", "|---|---|---|---|"]
         for r in refused[:30]:
             why = (r.refusal or r.fault or "").replace("|", "/")
             lines.append(f"| {r.trial.index} | {r.trial.instruction} | {r.trial.moved} | {why} |")
         lines.append("")
+    wrongly_done = [r for r in results if r.trial.impossible and r.outcome != "refused"]
+    lines += [f"Impossible instructions carried out anyway: {len(wrongly_done)}"
+              + "".join(f"; #{r.trial.index} {r.trial.instruction!r} ({r.trial.impossible})" for r in wrongly_done[:5]), ""]
     if shown:
         lines += ["## Worst placed cases", "", "| # | instruction | card | picked | error mm |", "|---|---|---|---|---|"]
         for r in shown:
