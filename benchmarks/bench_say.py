@@ -75,7 +75,7 @@ def main() -> None:
     lines = [
         "# `cardbot say` latency",
         "",
-        f"Command: `python benchmarks/bench_say.py --weights {args.weights} --camera {args.camera} "
+        f"Command: `python benchmarks/bench_say.py --weights {_shown(args.weights)} --camera {args.camera} "
         f"--instruction \"{args.instruction}\" --runs {args.runs} --cold {args.cold}`",
         f"Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs (shared), torch 1 thread, "
         f"Python {platform.python_version()}",
@@ -102,6 +102,12 @@ def main() -> None:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text("\n".join(lines) + "\n", encoding="utf-8")
     print("\n".join(lines))
+
+
+def _shown(path: Path) -> str:
+    """A path as a user in the repository types it."""
+    p = Path(path).resolve()
+    return str(p.relative_to(ROOT)) if p.is_relative_to(ROOT) else str(path)
 
 
 if __name__ == "__main__":
