@@ -50,8 +50,9 @@ def root(
         raise typer.Exit(run_repl(ctx))
 
 
-from . import (arm_cmd, bench_cmd, calibrate_cmd, config_cmd, data_cards_cmd, data_cmd, detect, eval_cmd,  # noqa: E402
-               train_cmd, train_identifier_cmd)
+from . import (arm_cmd, baselines_cmd, bench_cmd, calibrate_cmd, config_cmd, data_cards_cmd,  # noqa: E402
+               data_cmd, data_synthetic_cmd, detect, eval_cmd, repl_cmd, replay_cmd, say_cmd, train_cmd,
+               train_identifier_cmd)
 
 config_cmd.register(app)
 bench_cmd.register(app)
@@ -59,18 +60,17 @@ detect.register(app)
 arm_cmd.register(app)
 calibrate_cmd.register(app)
 train_identifier_cmd.add_to(train_cmd.train_app)
+baselines_cmd.add_train(train_cmd.train_app)
 train_cmd.register(app)
+baselines_cmd.add_eval(eval_cmd.eval_app)
 eval_cmd.register(app)
 data_cards_cmd.add_to(data_cmd.data_app)
-from . import baselines_cmd, data_synthetic_cmd  # noqa: E402
 data_synthetic_cmd.add_to(data_cmd.data_app)
-baselines_cmd.add_train(train_cmd.train_app)
-baselines_cmd.add_eval(eval_cmd.eval_app)
 data_cmd.register(app)
-from . import replay_cmd, repl_cmd, say_cmd  # noqa: E402
 say_cmd.register(app)
 repl_cmd.register(app)
 replay_cmd.register(app)
+
 
 def main() -> None:
     app()
