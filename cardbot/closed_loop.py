@@ -59,7 +59,8 @@ class TrialResult:
 
     @property
     def right_card(self) -> bool:
-        return not self.trial.impossible and self.picked == self.trial.moved
+        """The right card was picked up and moved (a refusal picks nothing, whatever it had chosen)."""
+        return self.outcome == "placed" and not self.trial.impossible and self.picked == self.trial.moved
 
     @property
     def within_10mm(self) -> bool:
@@ -69,7 +70,7 @@ class TrialResult:
 @dataclass(frozen=True)
 class Summary:
     trials: int  # instructions that can be done
-    pick_rate: float  # right card picked / trials
+    pick_rate: float  # right card picked up and moved / trials
     place_within_10mm: float  # right card placed within 10 mm / trials
     median_error_mm: Optional[float]  # over trials where the right card was placed
     refusals: int  # of instructions that could be done: each one unjustified

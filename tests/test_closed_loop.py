@@ -69,10 +69,11 @@ def test_summary_counts():
     t = Trial(0, "cards-heldout", "x", (), "3h", (0.0, 0.0))
     rs = [TrialResult(t, "placed", picked="3h", error_mm=2.0), TrialResult(t, "placed", picked="3h", error_mm=12.0),
           TrialResult(t, "placed", picked="4h", error_mm=1.0), TrialResult(t, "refused", refusal="no"),
+          TrialResult(t, "refused", picked="3h", refusal="that spot is outside the task area"),  # chose, never picked
           TrialResult(dataclasses.replace(t, source="blocks"), "fault", fault="arm"),
           TrialResult(dataclasses.replace(t, moved="", impossible="no card fits"), "refused", refusal="not there")]
     s = summarise(rs)
-    assert (s.trials, s.refusals, s.faults) == (5, 1, 1)
-    assert s.pick_rate == pytest.approx(2 / 5) and s.place_within_10mm == pytest.approx(1 / 5)
+    assert (s.trials, s.refusals, s.faults) == (6, 2, 1)
+    assert s.pick_rate == pytest.approx(2 / 6) and s.place_within_10mm == pytest.approx(1 / 6)
     assert s.median_error_mm == pytest.approx(7.0)  # right card only: 2 and 12
     assert s.by_source["blocks"]["trials"] == 1 and (s.impossible, s.impossible_refused) == (1, 1)
