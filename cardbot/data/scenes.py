@@ -143,21 +143,33 @@ def parse_line(text: str, path: Path, line_no: int) -> SceneRecord:
 
 def read_scenes(path: Path | str) -> list[SceneRecord]:
     """Every record of a scene file, in order. Blank lines are skipped."""
+    return read_json_lines(path, parse_line, SceneFileError,
+                           "no such scene file; give a JSON-lines file, one instruction per line")
+
+
+def read_json_lines(path: Path | str, parse, error, missing: str) -> list:
+    """parse(text, path, line_no) of every non-blank line of a UTF-8 JSON-lines file; `error`
+    (a CardbotError class) with `missing` when there is no file, and when it is not text or empty."""
     path = Path(path)
     if not path.is_file():
-        raise SceneFileError(f"{path}: no such scene file; give a JSON-lines file, one instruction per line")
+        raise error(f"{path}: {missing}")
     try:
         lines = path.read_text(encoding="utf-8").splitlines()
     except UnicodeDecodeError as e:
-        raise SceneFileError(f"{path}: not UTF-8 text ({e.reason} at byte {e.start})") from None
-    records = [parse_line(text, path, no) for no, text in enumerate(lines, start=1) if text.strip()]
+        raise error(f"{path}: not UTF-8 text ({e.reason} at byte {e.start})") from None
+    records = [parse(text, path, no) for no, text in enumerate(lines, start=1) if text.strip()]
     if not records:
-        raise SceneFileError(f"{path}: the file is empty; it needs one JSON object per line")
+        raise error(f"{path}: the file is empty; it needs one JSON object per line")
     return records
 
 
 def write_scenes(path: Path | str, records: Iterable[SceneRecord]) -> int:
     """Write records as JSON lines; returns the number written."""
+    return write_json_lines(path, records)
+
+
+def write_json_lines(path: Path | str, records: Iterable) -> int:
+    """Each record's to_json() as one compact JSON line; the number written."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     n = 0

@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import Callable, Iterable, Sequence
 
 from ..errors import BadInput
+from .scenes import read_json_lines, write_json_lines
 from .synthetic_templates import KINDS, MAX_ORDINAL, RELATIONS, TEMPLATES, Query, read_instruction, realise
 
 BOARD_LIMIT = 0.9  # object centres lie in [-0.9, 0.9] (board units)
@@ -348,14 +349,7 @@ def write_dataset(out_dir: Path, total: int = sum(PAPER_SPLIT), seed: int = 0) -
 # ---- files ------------------------------------------------------------------------------------
 
 def write_synthetic(path: Path | str, records: Iterable[SynthRecord]) -> int:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    n = 0
-    with path.open("w", encoding="utf-8") as f:
-        for r in records:
-            f.write(json.dumps(r.to_json(), separators=(",", ":")) + "\n")
-            n += 1
-    return n
+    return write_json_lines(path, records)
 
 
 def _object(entry, k: int, fail) -> SynthObject:
@@ -405,17 +399,8 @@ def parse_synthetic_line(text: str, path: Path, line_no: int) -> SynthRecord:
 
 
 def read_synthetic(path: Path | str) -> list[SynthRecord]:
-    path = Path(path)
-    if not path.is_file():
-        raise SyntheticFileError(f"{path}: no such file; write one with `cardbot data synthetic --out DIR`")
-    try:
-        lines = path.read_text(encoding="utf-8").splitlines()
-    except UnicodeDecodeError as e:
-        raise SyntheticFileError(f"{path}: not UTF-8 text ({e.reason} at byte {e.start})") from None
-    records = [parse_synthetic_line(t, path, n) for n, t in enumerate(lines, start=1) if t.strip()]
-    if not records:
-        raise SyntheticFileError(f"{path}: the file is empty; it needs one JSON object per line")
-    return records
+    return read_json_lines(path, parse_synthetic_line, SyntheticFileError,
+                           "no such file; write one with `cardbot data synthetic --out DIR`")
 
 
 def check_record(r: SynthRecord) -> list[int]:
