@@ -259,9 +259,9 @@ class ClosedLoop:
         self.world = self.assistant = self.maker = self.calibration = None
 
     def open(self) -> "ClosedLoop":
-        import os
+        from .inference import prefer_torch
 
-        os.environ.setdefault("CARDBOT_INFERENCE", "torch")  # hundreds of trials: torch pays for its import
+        prefer_torch()  # hundreds of trials
         from .calibration import check_rms
         from .calibration_walkthrough import Walkthrough, WalkthroughOptions
         from .sim.tabletop import default_camera

@@ -49,9 +49,9 @@ def register(app: typer.Typer) -> None:
 
         settings = settings_of(ctx).with_flags(camera=camera)
         if watch:
-            import os
+            from ..inference import prefer_torch
 
-            os.environ.setdefault("CARDBOT_INFERENCE", "torch")  # many frames: torch's import pays for itself
+            prefer_torch()  # many frames
         with open_source(settings.camera, settings.frame_width_px, settings.frame_height_px) as source:
             perception = Perception.for_source(source, settings)
             if perception.calibration_note:

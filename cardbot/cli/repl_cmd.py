@@ -41,9 +41,9 @@ def run_repl(ctx: typer.Context, *, camera: Optional[str] = None, arm: Optional[
              yes: bool = False, no_log: bool = False, sim_speed: float = 50.0) -> int:
     """Open camera, model and arm, then loop; the exit code. Bare `cardbot` calls this with defaults."""
     import dataclasses
-    import os
+    from ..inference import prefer_torch
 
-    os.environ.setdefault("CARDBOT_INFERENCE", "torch")  # a long session: torch's import pays for itself
+    prefer_torch()  # a long session
 
     from ..assistant import Assistant, AssistantConfig
     from ..repl import LineReader, Repl, history_path

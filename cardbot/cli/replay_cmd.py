@@ -92,9 +92,9 @@ def _list(log, as_json: bool) -> None:
 
 def _replay(ctx, log, words, interaction_ids, *, weights, calibration, tolerance_mm, execute, arm, port, yes,
             as_json, no_log) -> int:
-    import os
+    from ..inference import prefer_torch
 
-    os.environ.setdefault("CARDBOT_INFERENCE", "torch")  # many rows: torch's import pays for itself
+    prefer_torch()  # many rows
     from ..assistant import AssistantConfig
     from ..calibration import load_calibration
     from ..replay import Replayer, parse_selection, select

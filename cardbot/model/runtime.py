@@ -8,20 +8,19 @@ either. Training, evaluation and the benchmarks of the model keep using the torc
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
 
 import numpy as np
 
+from .. import inference
 from ..language import Vocabulary, tokenize
 from .checkpoint import FORMAT, VERSION, LoadedModel, WeightsError
 from .config import LangUNetConfig
 from .grid import SceneObject, rasterise_np
 from .np_lang_unet import NpLangUNet, supports
 
-NUMPY_ENV = "CARDBOT_INFERENCE"  # "torch" forces the torch model (to compare, or to debug)
 
 
 def head_names(n_heads: int) -> tuple[str, ...]:
@@ -54,7 +53,7 @@ def load_inference(path: Path | str) -> LoadedModel:
     path = Path(path)
     if not path.is_file():
         raise WeightsError(f"weights file {path} not found; train one with `cardbot train blocks` or pass --weights")
-    if os.environ.get(NUMPY_ENV, "") == "torch":
+    if inference.backend() == "torch":
         from .checkpoint import load_model
 
         return load_model(path)

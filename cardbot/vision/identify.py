@@ -16,6 +16,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from .. import inference
 from ..cards import RANKS, SUITS, UNKNOWN
 from ..paths import PROJECT_ROOT
 from .errors import IdentifierWeightsError
@@ -81,7 +82,7 @@ class Identifier:
                 "`cardbot train identifier --out weights/card-identifier.pt` or pass the right path")
         self.path = path
         if backend == "auto":
-            backend = inference_backend()
+            backend = inference.backend()
         self.np_net = self.fast = None
         if backend == "numpy":
             from .. import torchfile
@@ -128,16 +129,6 @@ class Identifier:
                     torch.softmax(suit_logits, 1).numpy().astype(np.float64))
 
 
-def inference_backend() -> str:
-    """"numpy" or "torch", from CARDBOT_INFERENCE (default numpy; anything else is a mistake)."""
-    import os
-
-    value = os.environ.get("CARDBOT_INFERENCE", "numpy").strip().lower() or "numpy"
-    if value not in ("numpy", "torch"):
-        raise IdentifierWeightsError(f"CARDBOT_INFERENCE={value!r}: use numpy or torch")
-    return value
-
-
 def pool_reading(rank_p: np.ndarray, suit_p: np.ndarray, min_confidence: float) -> CardReading:
     """Combine the corners of one card: (K, 14) and (K, 5) probabilities -> one reading.
 
@@ -164,7 +155,7 @@ def pool_reading(rank_p: np.ndarray, suit_p: np.ndarray, min_confidence: float) 
 
 
 def load_identifier(weights_path: str = str(DEFAULT_WEIGHTS)) -> Identifier:
-    return _load_identifier(weights_path, inference_backend())
+    return _load_identifier(weights_path, inference.backend())
 
 
 @lru_cache(maxsize=4)
