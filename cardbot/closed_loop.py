@@ -148,9 +148,9 @@ class TrialMaker:
         return self._from_cards_world(index, rng)
 
     def _from_cards_world(self, index: int, rng) -> Trial:
-        from .data.cards_corpus import MAX_WORDS
+        from .data.cards_corpus import realise
         from .data.cards_intents import sample_intent
-        from .data.cards_text import Chooser, finish, sentence
+        from .data.cards_text import finish
         from .data.cards_world import label
 
         for _ in range(10_000):
@@ -163,24 +163,22 @@ class TrialMaker:
             start, end = label(intent, cards)
             if not (self.reachable(start) and self.reachable(end)):
                 continue
-            for _ in range(12):
-                ch = Chooser(rng, True)  # held-out phrasings only
-                text = sentence(intent, cards, ch)
-                if ch.used_heldout and len(text.split()) <= MAX_WORDS:
-                    moved = next(c.code for c in cards if c.position_board == tuple(start))
-                    return Trial(index, "cards-heldout", finish(text, rng), cards, moved, tuple(end))
+            made = realise(rng, intent, cards, True)  # held-out phrasings only
+            if made is not None:
+                moved = next(c.code for c in cards if c.position_board == tuple(start))
+                return Trial(index, "cards-heldout", finish(made[0], rng), cards, moved, tuple(end))
         raise CardbotError("could not make a closed-loop trial: the task area is too small for any instruction")
 
     def _impossible(self, index: int, rng) -> Trial:
         """A move of a card that is not on the table, or of one of two cards that both fit."""
-        from .data.cards_corpus import _bad_ref
+        from .data.cards_corpus import bad_ref, realise
         from .data.cards_intents import pick_ref
-        from .data.cards_text import Chooser, finish, sentence
+        from .data.cards_text import finish
         from .data.cards_world import Intent, Target, resolve
 
         for _ in range(10_000):
             cards = self._deal(rng)
-            bad = None if cards is None else _bad_ref(rng, cards)
+            bad = None if cards is None else bad_ref(rng, cards)
             if bad is None:
                 continue
             ref, why = bad
@@ -190,8 +188,9 @@ class TrialMaker:
                 continue
             intent = Intent(ref, Target("rel", direction=str(rng.choice(["left", "right", "above", "below"])),
                                         anchor=anchor))
-            text = sentence(intent, cards, Chooser(rng, False))
-            return Trial(index, "impossible", finish(text, rng), cards, "", (0.0, 0.0), impossible=why)
+            made = realise(rng, intent, cards, False)
+            if made is not None:
+                return Trial(index, "impossible", finish(made[0], rng), cards, "", (0.0, 0.0), impossible=why)
         raise CardbotError("could not make an impossible closed-loop trial")
 
     def _deal(self, rng) -> Optional[tuple[PlacedCard, ...]]:

@@ -49,7 +49,7 @@ def _words(text: str) -> int:
     return len(re.findall(r"[A-Za-z0-9]+", text))
 
 
-def _realise(rng, intent: Intent, cards, heldout: bool) -> tuple[str, Chooser] | None:
+def realise(rng, intent: Intent, cards, heldout: bool) -> tuple[str, Chooser] | None:
     for _ in range(12):
         ch = Chooser(rng, heldout)
         text = sentence(intent, cards, ch)
@@ -67,7 +67,7 @@ def make_records(n: int, seed: int, split: str) -> list[SceneRecord]:
         cards = sample_scene(rng)
         for _ in range(PER_SCENE):
             intent = sample_intent(rng, cards)
-            made = None if intent is None else _realise(rng, intent, cards, heldout)
+            made = None if intent is None else realise(rng, intent, cards, heldout)
             if made is None or len(out) >= n:
                 continue
             text, ch = made
@@ -79,7 +79,7 @@ def make_records(n: int, seed: int, split: str) -> list[SceneRecord]:
     return out
 
 
-def _bad_ref(rng, cards) -> tuple[Ref, str] | None:
+def bad_ref(rng, cards) -> tuple[Ref, str] | None:
     """A description of a card that is ambiguous here, or of one that is not on the table."""
     ranks = [c.code[:-1] for c in cards]
     repeated = sorted({r for r in ranks if ranks.count(r) >= 2})
@@ -105,7 +105,7 @@ def make_refusals(n: int, seed: int) -> list[SceneRecord]:
     out: list[SceneRecord] = []
     while len(out) < n:
         cards = sample_scene(rng, int(rng.integers(3, 21)))
-        bad = _bad_ref(rng, cards)
+        bad = bad_ref(rng, cards)
         if bad is None:
             continue
         ref, why = bad
@@ -118,7 +118,7 @@ def make_refusals(n: int, seed: int) -> list[SceneRecord]:
             target = Target("rel", direction=str(rng.choice(["left", "right", "above", "below"])), anchor=anchor)
             if not target_ok(target_point(target, cards, a), cards, a):
                 target = Target("place", place="center")
-        made = _realise(rng, Intent(ref, target), cards, False)
+        made = realise(rng, Intent(ref, target), cards, False)
         if made is None:
             continue
         text, ch = made
