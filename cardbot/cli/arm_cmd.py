@@ -10,9 +10,8 @@ import typer
 
 from ..errors import ConfigError
 from .common import err, new_app, out, settings_of
+from .options import PortOpt
 
-PortOpt = Annotated[Optional[str], typer.Option("--port", "-p", help="Serial port of the Dobot (default: the `port` setting).",
-                                                envvar="CARDBOT_PORT", show_envvar=True)]
 DryRunOpt = Annotated[bool, typer.Option("--dry-run", help="Print the commands instead of moving the arm.")]
 BackendOpt = Annotated[Optional[str], typer.Option("--backend", help="dobot | sim | dry-run (default: the `arm` setting, "
                                                    "or dobot when --port is given).")]

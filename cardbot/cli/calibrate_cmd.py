@@ -12,6 +12,7 @@ import typer
 
 from ..errors import ConfigError
 from .common import err, new_app, out, settings_of
+from .options import CameraOpt, PortOpt
 
 
 class TerminalPrompter:
@@ -135,8 +136,8 @@ def register(app: typer.Typer) -> None:
     @cal_app.callback(invoke_without_command=True)
     def calibrate(
         ctx: typer.Context,
-        camera: Annotated[Optional[str], typer.Option("--camera", help="Camera source (default: the camera setting).")] = None,
-        port: Annotated[Optional[str], typer.Option("--port", "-p", help="Serial port of the Dobot.", envvar="CARDBOT_PORT")] = None,
+        camera: CameraOpt = None,
+        port: PortOpt = None,
         arm_backend: Annotated[Optional[str], typer.Option("--arm", help="sim (with --camera sim) or dobot.")] = None,
         points: Annotated[int, typer.Option("--points", help="Card positions to measure (at least 4).")] = 6,
         name: Annotated[Optional[str], typer.Option("--name", help="Calibration name (file NAME.json).")] = None,
@@ -198,7 +199,7 @@ def register(app: typer.Typer) -> None:
     @cal_app.command("camera")
     def camera_cmd(
         ctx: typer.Context,
-        camera: Annotated[Optional[str], typer.Option("--camera", help="Camera source (default: the camera setting).")] = None,
+        camera: CameraOpt = None,
         views: Annotated[int, typer.Option("--views", help="Chessboard views to take.")] = 12,
         pattern: Annotated[str, typer.Option("--pattern", help="Inner corners of the board, COLSxROWS.")] = "9x6",
         square_mm: Annotated[float, typer.Option("--square", help="Side of one square, mm.")] = 25.0,

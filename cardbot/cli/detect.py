@@ -11,12 +11,7 @@ import typer
 from rich.table import Table
 
 from .common import err, out, settings_of
-
-CameraOpt = Annotated[
-    Optional[str],
-    typer.Option("--camera", "-c", help="Device index (0), image, video, URL, folder of images, or sim[:SEED].",
-                 show_default=False),
-]
+from .options import CameraOpt
 
 
 def detections_table(detections, calibrated: bool, title: str) -> Table:

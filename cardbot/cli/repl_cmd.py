@@ -7,27 +7,21 @@ from typing import Annotated, Optional
 import typer
 
 from .common import err, out, settings_of
+from .options import ArmOpt, CalibrationOpt, CameraOpt, NoLogOpt, PortOpt, WeightsOpt
 
 
 def register(app: typer.Typer) -> None:
     @app.command("repl")
     def repl(
         ctx: typer.Context,
-        camera: Annotated[Optional[str], typer.Option("--camera", "-c", help="Device index, image, video, URL, "
-                                                      "folder or sim[:SEED] (default: the virtual tabletop).",
-                                                      show_default=False)] = None,
-        arm: Annotated[Optional[str], typer.Option("--arm", help="dobot | sim | dry-run (default: dry-run, "
-                                                   "nothing moves).", show_default=False)] = None,
-        port: Annotated[Optional[str], typer.Option("--port", help="Serial port of the Dobot.",
-                                                    show_default=False)] = None,
-        weights: Annotated[Optional[str], typer.Option("--weights", help="Lang-UNet weights file.",
-                                                       show_default=False)] = None,
-        calibration: Annotated[Optional[str], typer.Option("--calibration", help="Calibration file.",
-                                                           show_default=False)] = None,
+        camera: CameraOpt = None,
+        arm: ArmOpt = None,
+        port: PortOpt = None,
+        weights: WeightsOpt = None,
+        calibration: CalibrationOpt = None,
         yes: Annotated[bool, typer.Option("--yes", "-y", help="Move the arm without asking first "
                                           "(needed to move when the lines come from a pipe).")] = False,
-        no_log: Annotated[bool, typer.Option("--no-log", help="Do not record this session in the session log.")]
-        = False,
+        no_log: NoLogOpt = False,
         sim_speed: Annotated[float, typer.Option("--sim-speed", help="How many times faster than a real arm the "
                                                  "simulated arm moves.", min=0.1, max=1000.0)] = 50.0,
     ) -> None:

@@ -10,6 +10,7 @@ from typing import Annotated, Optional
 import typer
 
 from .common import err, out, settings_of
+from .options import ArmOpt, CalibrationOpt, CameraOpt, NoLogOpt, PortOpt, WeightsOpt
 
 EXIT_REFUSED = 2
 EXIT_ARM_FAILED = 4
@@ -22,22 +23,16 @@ def register(app: typer.Typer) -> None:
         ctx: typer.Context,
         instruction: Annotated[str, typer.Argument(help='What to do, e.g. "move the 7 one space left of the 3".',
                                                    show_default=False)],
-        camera: Annotated[Optional[str], typer.Option("--camera", "-c", help="Device index, image, video, URL, "
-                                                      "folder or sim[:SEED] (default: the virtual tabletop).",
-                                                      show_default=False)] = None,
-        arm: Annotated[Optional[str], typer.Option("--arm", help="dobot | sim | dry-run (default: dry-run, "
-                                                   "nothing moves).", show_default=False)] = None,
-        port: Annotated[Optional[str], typer.Option("--port", help="Serial port of the Dobot.",
-                                                    show_default=False)] = None,
-        weights: Annotated[Optional[str], typer.Option("--weights", help="Lang-UNet weights file.",
-                                                       show_default=False)] = None,
-        calibration: Annotated[Optional[str], typer.Option("--calibration", help="Calibration file.",
-                                                           show_default=False)] = None,
+        camera: CameraOpt = None,
+        arm: ArmOpt = None,
+        port: PortOpt = None,
+        weights: WeightsOpt = None,
+        calibration: CalibrationOpt = None,
         overlay: Annotated[Optional[Path], typer.Option("--overlay", help="Write the frame with heat maps, pick "
                                                         "and place to this PNG/JPEG.", show_default=False)] = None,
         as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object for scripts.")] = False,
         yes: Annotated[bool, typer.Option("--yes", "-y", help="Move the arm without asking first.")] = False,
-        no_log: Annotated[bool, typer.Option("--no-log", help="Do not record this in the session log.")] = False,
+        no_log: NoLogOpt = False,
     ) -> None:
         """Do one instruction with the cards on the table (a dry run unless an arm is given)."""
         from ..assistant import Assistant, AssistantConfig
