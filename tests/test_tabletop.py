@@ -149,6 +149,23 @@ def test_camera_round_trip(seed):
     np.testing.assert_allclose(plain.table_to_image(pts), q[:, :2] / q[:, 2:], atol=1e-9)
 
 
+def test_a_drawn_lens_never_folds_back_inside_the_frame():
+    from cardbot.sim.camera_model import lens_folds
+
+    # barrel distortion strong enough to turn back before the image corner
+    folding = CameraModel(focal_px=700.0, k1=-0.1, k2=-0.05)
+    assert lens_folds(folding) and not lens_folds(default_camera())
+    assert not lens_folds(CameraModel(focal_px=700.0))  # no distortion at all
+    # seed 700462 drew such a lens and its table canvas needed 2.3 GB; now it is refitted
+    cam = random_camera(700462)
+    assert not lens_folds(cam) and cam.k2 == 0.0
+    ux, uy = cam.undistort_maps()
+    assert -cam.width_px < ux.min() and ux.max() < 2 * cam.width_px
+    assert -cam.height_px < uy.min() and uy.max() < 2 * cam.height_px
+    np.testing.assert_allclose(cam.table_to_image(cam.image_to_table(np.array([[5.0, 5.0], [1270.0, 710.0]]))),
+                               [[5.0, 5.0], [1270.0, 710.0]], atol=1e-6)
+
+
 def test_camera_axes_and_default_framing():
     cam = default_camera()
     c, right, up = cam.table_to_image(np.array([[0.0, 0.0], [100.0, 0.0], [0.0, 100.0]]))

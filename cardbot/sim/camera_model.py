@@ -182,6 +182,20 @@ def _radius_guess(k1: float, k2: float, rd: np.ndarray) -> np.ndarray:
     return np.interp(rd, nodes_rd, nodes_r)
 
 
+def lens_folds(camera: CameraModel, margin: float = 1.02) -> bool:
+    """Whether the radial distortion stops growing with the radius before the frame's farthest
+    pixel (times margin): there the image cannot be undistorted, as no real lens looks like that."""
+    if not camera.has_distortion:
+        return False
+    cx, cy = camera.principal_px
+    far = max(math.hypot(u - cx, v - cy) for u in (0.0, camera.width_px) for v in (0.0, camera.height_px))
+    rd_max = margin * far / camera.focal_px
+    r = np.linspace(0.0, 3.0 * rd_max + 1.0, 8192)
+    rd = r * (1 + camera.k1 * r**2 + camera.k2 * r**4)
+    turns = np.flatnonzero(np.diff(rd) <= 0)
+    return bool(len(turns)) and float(rd[: turns[0] + 1].max()) < rd_max
+
+
 @lru_cache(maxsize=256)
 def _homography(camera: CameraModel) -> np.ndarray:
     rot, centre = camera.pose()
@@ -234,6 +248,15 @@ def random_camera(seed: int, width_px: int = 1280, height_px: int = 720, max_til
     focal = fit * float(np.exp(rng.uniform(np.log(lo), np.log(hi))))  # some frames see more, some less
     offset = (float(rng.normal(0, 0.01 * width_px)), float(rng.normal(0, 0.01 * height_px)))
     target = (float(rng.normal(0, 15)), float(rng.normal(0, 10)))
-    return CameraModel(width_px, height_px, focal, height, tilt, yaw, target, offset, k1, k2,
-                       noise_sigma=float(rng.uniform(0.5, 6.0)), blur_sigma_px=float(rng.uniform(0.0, 1.4)),
-                       jpeg_quality=int(rng.choice([0, 60, 75, 85, 92, 97])))
+    cam = CameraModel(width_px, height_px, focal, height, tilt, yaw, target, offset, k1, k2,
+                      noise_sigma=float(rng.uniform(0.5, 6.0)), blur_sigma_px=float(rng.uniform(0.0, 1.4)),
+                      jpeg_quality=int(rng.choice([0, 60, 75, 85, 92, 97])))
+    # a drawn lens whose distortion folds back inside the frame is no real lens (its corners would
+    # map to points kilometres away): drop k2, then soften k1, refitting the focal length; the
+    # other draws stay, so every camera that was fine is unchanged
+    zoom = focal / fit
+    while lens_folds(cam):
+        k1, k2 = (k1 if k2 != 0.0 else k1 / 2), 0.0
+        focal = zoom * fit_focal_px(width_px, height_px, area_mm, height, tilt, yaw, margin=1.05, k1=k1, k2=k2)
+        cam = replace(cam, focal_px=focal, k1=k1, k2=k2)
+    return cam
