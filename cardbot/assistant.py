@@ -136,6 +136,7 @@ class SayResult:
     timings_ms: dict
     model: Optional[ModelOutput] = field(default=None, repr=False)
     frame: Optional[Frame] = field(default=None, repr=False)
+    refusal_kind: Optional[str] = None  # the check that refused, in a word: "pick_unsure", "plan:task_area", ...
 
     @property
     def ok(self) -> bool:
@@ -154,6 +155,7 @@ class SayResult:
             "pick": self.pick.to_json() if self.pick else None,
             "place": self.place.to_json() if self.place else None,
             "refusal": self.refusal,
+            "refusal_kind": self.refusal_kind,
             "plan": [dataclasses.asdict(w) for w in self.plan.waypoints] if self.plan else [],
             "result": result,
             "warnings": list(self.warnings),
@@ -366,7 +368,8 @@ class Assistant:
         clock = time.perf_counter()
         reading = self.read(instruction)
         state: dict[str, Any] = dict(instruction=reading.text, reading=reading, detections=(), pick=None,
-                                     place=None, plan=None, rows=(), verification=None, model=None, frame=None)
+                                     place=None, plan=None, rows=(), verification=None, model=None, frame=None,
+                                     refusal_kind=None)
 
         def lap(name: str) -> None:
             nonlocal clock
@@ -383,6 +386,7 @@ class Assistant:
         if reading.unknown:
             known = [w for w in reading.tokens if w not in reading.unknown]
             if not known:
+                state["refusal_kind"] = "unknown_words"
                 return finish(f"I don't know any of these words: {', '.join(reading.unknown)}; "
                               "use words like move, left, above, and the card's rank", {"mode": mode, "moved": False})
             warnings.append(f"words the model does not know (read as blanks): {', '.join(dict.fromkeys(reading.unknown))}")
@@ -398,7 +402,8 @@ class Assistant:
             state["detections"] = dets
             lap("detect")
             if not dets:
-                raise ip.InterpretRefusal("I don't see any cards on the table; put some in the camera's view")
+                raise ip.InterpretRefusal("I don't see any cards on the table; put some in the camera's view",
+                                          kind="no_cards")
             ip.check_named_cards(reading.text, [d.card for d in dets])
             out = self.predict(reading, dets)
             state["model"] = out
@@ -410,7 +415,8 @@ class Assistant:
             if analysis.reason == "ambiguous":  # the model must not silently choose one of several
                 seen = ", ".join(card_name(d.card) for d in dets if d.card != "unknown")
                 raise ip.InterpretRefusal(f"more than one card fits what you said (the table has {seen}); say "
-                                          "which one, by its suit, colour or place (e.g. the left one)")
+                                          "which one, by its suit, colour or place (e.g. the left one)",
+                                          kind="ambiguous")
             second = analysis.answer.card if analysis.answer is not None and analysis.answer.card else None
             if second is not None and second != pick.card:
                 warnings.append(f"the rule-based reader would pick the {card_name(second)}, the model picked the "
@@ -420,6 +426,7 @@ class Assistant:
             lap("plan")
         except (ip.InterpretRefusal, Refusal) as e:
             lap("refused")
+            state["refusal_kind"] = e.kind if isinstance(e, ip.InterpretRefusal) else f"plan:{e.limit or 'other'}"
             return finish(str(e), {"mode": mode, "moved": False})
         if mode == "dry-run":
             return finish(None, {"mode": mode, "moved": False, "ok": True})

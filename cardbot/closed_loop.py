@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import statistics
 import time
+from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Optional
@@ -33,6 +34,9 @@ CARD_COUNTS = (2, 3, 3, 4, 4, 5, 6)  # cards per deal: a Dobot reaches about fiv
 VIEW_MARGIN_PX = 12.0  # every dealt card lies at least this far inside the frame
 PLACE_OK_MM = 10.0  # the paper's criterion: placed within 1 cm of the target
 REACH_MARGIN_MM = 5.0  # dealt cards and targets lie this far inside the task area
+# the checks that refuse an impossible instruction for the right reason: the card named is not
+# there, or several fit (by the words, or the model's pick is split between them)
+RIGHT_REFUSALS = frozenset({"card_not_seen", "ambiguous", "pick_unsure"})
 
 
 @dataclass(frozen=True)
@@ -44,6 +48,7 @@ class Trial:
     moved: str  # code of the card that must move ("" when the instruction cannot be done)
     end_board: tuple[float, float]
     impossible: str = ""  # why it cannot be done (a card that is not there, two that fit): must be refused
+    kind: str = ""  # what the instruction asks: rel | between | place | self (card language), blocks, impossible
 
 
 @dataclass(frozen=True)
@@ -53,6 +58,7 @@ class TrialResult:
     picked: Optional[str] = None  # the card the assistant chose
     error_mm: Optional[float] = None  # true final centre -> true target, table plane
     refusal: Optional[str] = None
+    refusal_kind: Optional[str] = None  # the check that refused (SayResult.refusal_kind)
     fault: Optional[str] = None
     seconds: float = 0.0
     frame_bgr: Optional[np.ndarray] = field(default=None, repr=False, compare=False)  # after the move
@@ -78,13 +84,18 @@ class Summary:
     by_source: dict
     impossible: int = 0  # instructions that cannot be done (a card not there, or two that fit) ...
     impossible_refused: int = 0  # ... and how many of them were refused, as they must be
+    impossible_refused_rightly: int = 0  # ... refused because the card is not there or several fit
+    by_kind: dict = field(default_factory=dict)  # the by_source counts per kind of instruction
+    refusal_kinds: dict = field(default_factory=dict)  # unjustified refusals per check that refused
 
     def to_json(self) -> dict:
         return {"trials": self.trials, "pick_rate": round(self.pick_rate, 4),
                 "place_within_10mm": round(self.place_within_10mm, 4),
                 "median_error_mm": None if self.median_error_mm is None else round(self.median_error_mm, 3),
                 "refusals": self.refusals, "faults": self.faults, "impossible": self.impossible,
-                "impossible_refused": self.impossible_refused, "by_source": self.by_source}
+                "impossible_refused": self.impossible_refused,
+                "impossible_refused_rightly": self.impossible_refused_rightly, "by_source": self.by_source,
+                "by_kind": self.by_kind, "refusal_kinds": self.refusal_kinds}
 
 
 def summarise(results: list[TrialResult]) -> Summary:
@@ -92,17 +103,25 @@ def summarise(results: list[TrialResult]) -> Summary:
     results = [r for r in results if not r.trial.impossible]
     n = len(results)
     errors = [r.error_mm for r in results if r.outcome == "placed" and r.right_card and r.error_mm is not None]
-    by_source: dict = {}
+    refusal_kinds = Counter(r.refusal_kind or "other" for r in results if r.outcome == "refused")
+    return Summary(n, sum(r.right_card for r in results) / max(n, 1), sum(r.within_10mm for r in results) / max(n, 1),
+                   statistics.median(errors) if errors else None, sum(r.outcome == "refused" for r in results),
+                   sum(r.outcome == "fault" for r in results) + sum(r.outcome == "fault" for r in bad),
+                   _counts(results, lambda t: t.source), len(bad), sum(r.outcome == "refused" for r in bad),
+                   sum(r.outcome == "refused" and r.refusal_kind in RIGHT_REFUSALS for r in bad),
+                   _counts(results, lambda t: t.kind or "?"), dict(refusal_kinds.most_common()))
+
+
+def _counts(results: list[TrialResult], key: Callable[[Trial], str]) -> dict:
+    """Trials, right cards, placements within 10 mm and refusals per group of trials."""
+    out: dict = {}
     for r in results:
-        s = by_source.setdefault(r.trial.source, {"trials": 0, "right_card": 0, "within_10mm": 0, "refused": 0})
+        s = out.setdefault(key(r.trial), {"trials": 0, "right_card": 0, "within_10mm": 0, "refused": 0})
         s["trials"] += 1
         s["right_card"] += int(r.right_card)
         s["within_10mm"] += int(r.within_10mm)
         s["refused"] += int(r.outcome == "refused")
-    return Summary(n, sum(r.right_card for r in results) / max(n, 1), sum(r.within_10mm for r in results) / max(n, 1),
-                   statistics.median(errors) if errors else None, sum(r.outcome == "refused" for r in results),
-                   sum(r.outcome == "fault" for r in results) + sum(r.outcome == "fault" for r in bad), by_source,
-                   len(bad), sum(r.outcome == "refused" for r in bad))
+    return out
 
 
 # ---------------------------------------------------------------- trials
@@ -166,7 +185,8 @@ class TrialMaker:
             made = realise(rng, intent, cards, True)  # held-out phrasings only
             if made is not None:
                 moved = next(c.code for c in cards if c.position_board == tuple(start))
-                return Trial(index, "cards-heldout", finish(made[0], rng), cards, moved, tuple(end))
+                return Trial(index, "cards-heldout", finish(made[0], rng), cards, moved, tuple(end),
+                             kind=intent.target.kind)
         raise CardbotError("could not make a closed-loop trial: the task area is too small for any instruction")
 
     def _impossible(self, index: int, rng) -> Trial:
@@ -190,7 +210,8 @@ class TrialMaker:
                                         anchor=anchor))
             made = realise(rng, intent, cards, False)
             if made is not None:
-                return Trial(index, "impossible", finish(made[0], rng), cards, "", (0.0, 0.0), impossible=why)
+                return Trial(index, "impossible", finish(made[0], rng), cards, "", (0.0, 0.0), impossible=why,
+                             kind="impossible")
         raise CardbotError("could not make an impossible closed-loop trial")
 
     def _deal(self, rng) -> Optional[tuple[PlacedCard, ...]]:
@@ -220,7 +241,7 @@ class TrialMaker:
             cards = tuple(c for c in rec.cards if self.in_view(c.position_board))
             moved = next((c.code for c in cards if c.position_board == tuple(rec.start_board)), None)
             if moved is not None and len(cards) >= 2:
-                return Trial(index, "blocks", rec.instruction, cards, moved, tuple(rec.end_board))
+                return Trial(index, "blocks", rec.instruction, cards, moved, tuple(rec.end_board), kind="blocks")
         return None
 
 
@@ -318,7 +339,8 @@ class ClosedLoop:
             return TrialResult(trial, "fault", fault=str(e), seconds=time.perf_counter() - t0)
         picked = result.pick.card if result.pick is not None else None
         if result.refusal is not None:
-            return TrialResult(trial, "refused", picked=picked, refusal=result.refusal, seconds=time.perf_counter() - t0)
+            return TrialResult(trial, "refused", picked=picked, refusal=result.refusal,
+                               refusal_kind=result.refusal_kind, seconds=time.perf_counter() - t0)
         if not result.result.get("ok", True) or not result.result.get("moved", False):
             return TrialResult(trial, "fault", picked=picked, fault=str(result.result.get("error", "not moved")),
                                seconds=time.perf_counter() - t0)

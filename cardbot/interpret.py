@@ -39,13 +39,19 @@ _NUMBER_WORDS = {"one": 1, "two": 2, "three": 3, "four": 4, "five": 5, "six": 6,
                  "nine": 9, "ten": 10}
 _SUIT_WORDS = {"club": "c", "clubs": "c", "diamond": "d", "diamonds": "d", "heart": "h", "hearts": "h",
                "spade": "s", "spades": "s"}
+_CARD_CODE = re.compile(r"^(10|[2-9]|[ajqk])([cdhs])$")  # a card written as its code, lower case
 _STACK_WORDS = re.compile(r"\b(on top of|onto|on to|stack|pile|cover|covering)\b", re.IGNORECASE)
 
 
 class InterpretRefusal(CardbotError):
-    """The instruction cannot be read as one pick and one place; the message says why."""
+    """The instruction cannot be read as one pick and one place; the message says why, `kind`
+    names the check in a word for logs and benchmarks ("card_not_seen", "pick_unsure", ...)."""
 
     exit_code = 2
+
+    def __init__(self, message: str, *, kind: str = "interpret"):
+        super().__init__(message)
+        self.kind = kind
 
 
 @dataclass(frozen=True)
@@ -136,6 +142,11 @@ def named_cards(text: str) -> list[tuple[str, str | None]]:
     for i, w in enumerate(words):
         after = words[i + 1] if i + 1 < len(words) else ""
         before = words[i - 1] if i > 0 else ""
+        code = _CARD_CODE.match(w)
+        # "the 4c", "10h", "qs"; an ace only after "the"/"card" ("as", "ah" are words too)
+        if code and (code.group(1) != "a" or before in ("the", "card", "number")):
+            found.append((code.group(1).upper() if code.group(1).isalpha() else code.group(1), code.group(2)))
+            continue
         rank = _rank_of_token(w)
         if rank is None:
             if w.isdigit() and before in ("card", "cards", "block", "number"):
@@ -172,10 +183,10 @@ def check_named_cards(text: str, codes: Sequence[str]) -> None:
     for rank, suit in named_cards(text):
         if rank not in RANKS:
             raise InterpretRefusal(f"there is no card {rank}: cards go A, 2-10, J, Q, K; "
-                                   f"the table has {table_summary(codes)}")
+                                   f"the table has {table_summary(codes)}", kind="card_not_seen")
         if not any(c.rank == rank and (suit is None or c.suit == suit) for c in present):
             what = f"the {rank} of {SUIT_NAMES[suit]}" if suit else f"card {rank}"
-            raise InterpretRefusal(f"I don't see {what}: the table has {table_summary(codes)}")
+            raise InterpretRefusal(f"I don't see {what}: the table has {table_summary(codes)}", kind="card_not_seen")
 
 
 def wants_stack(text: str) -> bool:
@@ -211,7 +222,7 @@ def choose_pick(heat_start: np.ndarray, grid, positions_board: np.ndarray, codes
     masses = object_masses(heat_start, grid.centres_x_np(), grid.centres_y_np(), grid.cell,
                            np.asarray(positions_board, dtype=np.float64).reshape(-1, 2))
     if len(masses) == 0:
-        raise InterpretRefusal("I don't see any cards on the table; put some in the camera's view")
+        raise InterpretRefusal("I don't see any cards on the table; put some in the camera's view", kind="no_cards")
     best = int(np.argmax(masses))
     mass = float(masses[best])
     if mass < min_mass:
@@ -219,16 +230,16 @@ def choose_pick(heat_start: np.ndarray, grid, positions_board: np.ndarray, codes
         guesses = " or ".join(_label(codes[i]) for i in second if masses[i] > 0.05) or "no card"
         raise InterpretRefusal(f"I am not sure which card you mean: the model's pick is spread out "
                                f"({mass:.0%} on the likeliest card, {guesses}; {min_mass:.0%} needed); "
-                               "name the card more clearly")
+                               "name the card more clearly", kind="pick_unsure")
     code = codes[best]
     if code == UNKNOWN:
         raise InterpretRefusal("the card you mean is one I cannot read (its index is hidden or blurred); "
-                               "turn it face up and fully into view")
+                               "turn it face up and fully into view", kind="pick_unreadable")
     twins = [c for i, c in enumerate(codes) if i != best and c != UNKNOWN and _same_identity(c, code, encoding)]
     if twins:
         names = " and ".join(_label(c) for c in [code, *twins])
         why = " (this model tells cards apart by rank only)" if encoding.rank_only else ""
-        raise InterpretRefusal(f"two cards match: {names}; say which{why}, or take one away")
+        raise InterpretRefusal(f"two cards match: {names}; say which{why}, or take one away", kind="ambiguous")
     return PickChoice(best, mass, tuple(float(m) for m in masses))
 
 
@@ -256,11 +267,12 @@ def place_point(end_board: Sequence[float], heat_end: np.ndarray, grid, pitch_mm
 
     point = np.asarray(end_board, dtype=np.float64).reshape(1, 2)  # (1, 2)
     if not np.all(np.isfinite(point)):
-        raise InterpretRefusal("the model gave no usable place (not a number); try rephrasing")
+        raise InterpretRefusal("the model gave no usable place (not a number); try rephrasing", kind="place_unsure")
     mass = float(object_masses(heat_end, grid.centres_x_np(), grid.centres_y_np(), grid.cell, point)[0])
     if mass < min_mass:
         raise InterpretRefusal(f"I am not sure where to put it: the model's place is spread out ({mass:.0%} near "
-                               "its best spot); say where more plainly, e.g. \"one space left of the 3\"")
+                               "its best spot); say where more plainly, e.g. \"one space left of the 3\"",
+                               kind="place_unsure")
     target_mm = board_to_table(point, pitch_mm)[0]
     return PlaceChoice((float(point[0, 0]), float(point[0, 1])), (float(target_mm[0]), float(target_mm[1])), mass)
 

@@ -335,7 +335,7 @@ class Repl:
         if not same:
             result = SayResult(pick=None, place=None, plan=None, result={"mode": mode, "moved": False},
                                refusal=f"I don't see the {card_name(move.card)} any more, so I cannot put it back",
-                               **base)
+                               refusal_kind="card_not_seen", **base)
             self._show_undo(result)
             self._record(result)
             return
@@ -356,7 +356,8 @@ class Repl:
                                    others=[c for i, c in enumerate(cards) if i != index], start_pose=start_pose)
         except Refusal as e:
             result = SayResult(pick=pick, place=place, plan=None, refusal=str(e),
-                               result={"mode": mode, "moved": False}, **base)
+                               refusal_kind=f"plan:{e.limit or 'other'}", result={"mode": mode, "moved": False},
+                               **base)
             self._show_undo(result)
             self._record(result)
             return

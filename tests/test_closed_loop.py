@@ -51,7 +51,8 @@ def test_a_trial_runs_the_whole_chain_and_is_scored_from_the_truth(loop):
             target = loop._true_table(r.trial.end_board)[0]
             assert r.error_mm == pytest.approx(float(np.hypot(*(np.asarray(final.center_mm) - target))))
     else:
-        assert r.refusal
+        assert r.refusal and r.refusal_kind
+    assert r.trial.kind in ("rel", "between", "place", "self")
 
 
 def test_impossible_instructions_are_refused(loop):
@@ -60,20 +61,30 @@ def test_impossible_instructions_are_refused(loop):
     assert trial.impossible and trial.moved == ""
     r = loop.run_trial(trial)
     assert r.outcome == "refused", (trial.instruction, r)
-    assert not r.right_card
+    assert not r.right_card and trial.kind == "impossible"
+    assert r.refusal_kind in ("card_not_seen", "ambiguous", "pick_unsure"), r
 
 
 def test_summary_counts():
     from cardbot.closed_loop import Trial
 
     t = Trial(0, "cards-heldout", "x", (), "3h", (0.0, 0.0))
+    between = dataclasses.replace(t, kind="between")
     rs = [TrialResult(t, "placed", picked="3h", error_mm=2.0), TrialResult(t, "placed", picked="3h", error_mm=12.0),
-          TrialResult(t, "placed", picked="4h", error_mm=1.0), TrialResult(t, "refused", refusal="no"),
-          TrialResult(t, "refused", picked="3h", refusal="that spot is outside the task area"),  # chose, never picked
+          TrialResult(between, "placed", picked="4h", error_mm=1.0),
+          TrialResult(between, "refused", refusal="no", refusal_kind="pick_unsure"),
+          TrialResult(t, "refused", picked="3h", refusal="that spot is outside the task area",  # chose, never picked
+                      refusal_kind="plan:task_area"),
           TrialResult(dataclasses.replace(t, source="blocks"), "fault", fault="arm"),
-          TrialResult(dataclasses.replace(t, moved="", impossible="no card fits"), "refused", refusal="not there")]
+          TrialResult(dataclasses.replace(t, moved="", impossible="no card fits"), "refused", refusal="not there",
+                      refusal_kind="card_not_seen"),
+          TrialResult(dataclasses.replace(t, moved="", impossible="two fit"), "refused", refusal="too far",
+                      refusal_kind="plan:task_area")]  # refused, but not because two cards fit
     s = summarise(rs)
     assert (s.trials, s.refusals, s.faults) == (6, 2, 1)
     assert s.pick_rate == pytest.approx(2 / 6) and s.place_within_10mm == pytest.approx(1 / 6)
     assert s.median_error_mm == pytest.approx(7.0)  # right card only: 2 and 12
-    assert s.by_source["blocks"]["trials"] == 1 and (s.impossible, s.impossible_refused) == (1, 1)
+    assert s.by_source["blocks"]["trials"] == 1 and (s.impossible, s.impossible_refused) == (2, 2)
+    assert s.impossible_refused_rightly == 1
+    assert s.by_kind["between"] == {"trials": 2, "right_card": 0, "within_10mm": 0, "refused": 1}
+    assert s.refusal_kinds == {"pick_unsure": 1, "plan:task_area": 1}  # the impossible one's refusal is not counted

@@ -59,6 +59,16 @@ def test_named_cards_skip_counts():
     assert ip.named_cards("move the one on the left one space up") == []
 
 
+def test_named_cards_read_card_codes():
+    assert ip.named_cards("take the 4c and set it left of the black 7.") == [("4", "c"), ("7", None)]
+    assert ip.named_cards("move 10H next to the qs") == [("10", "h"), ("Q", "s")]
+    assert ip.named_cards("put the As above card ah") == [("A", "s"), ("A", "h")]
+    assert ip.named_cards("slide it as far as the jack goes") == [("J", None)]  # "as" is a word here
+    with pytest.raises(ip.InterpretRefusal, match="I don't see the 4 of clubs") as info:
+        ip.check_named_cards("take the 4c and set it left of the black 7", ["7s", "4d", "9h"])
+    assert info.value.kind == "card_not_seen"
+
+
 def test_missing_named_card_is_refused_with_the_table():
     with pytest.raises(ip.InterpretRefusal, match=r"I don't see card 7: the table has A[a-z], 3s, 5d, 9c"):
         ip.check_named_cards("move card 7 left of the 3", ["9c", "3s", "Ah", "5d"])

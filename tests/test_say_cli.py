@@ -170,6 +170,7 @@ def test_named_card_not_on_table(home):
     obj = json.loads(r.stdout.strip().splitlines()[-1])
     assert obj["refusal"].startswith("I don't see card 7: the table has ") and "7" not in obj["refusal"][34:]
     assert obj["pick"] is None and obj["plan"] == []
+    assert obj["refusal_kind"] == "card_not_seen"
 
 
 @needs_weights

@@ -60,7 +60,8 @@ def closed_loop(
               f"{summary.place_within_10mm:.1%}, median error "
               f"{'-' if summary.median_error_mm is None else f'{summary.median_error_mm:.1f} mm'}, "
               f"refused {summary.refusals}, faults {summary.faults}; impossible instructions refused "
-              f"{summary.impossible_refused}/{summary.impossible}  ({wall_s:.0f} s)", markup=False)
+              f"{summary.impossible_refused}/{summary.impossible} ({summary.impossible_refused_rightly} for the right "
+              f"reason)  ({wall_s:.0f} s)", markup=False)
 
 
 def _blocks_path(flag: Optional[Path]) -> Optional[Path]:
@@ -137,9 +138,18 @@ def _write_report(path: Path, summary, results, shown, image, trials, seed, bloc
              f"| median placement error | {'-' if s.median_error_mm is None else f'{s.median_error_mm:.2f} mm'} | <= 3 mm |",
              f"| refusals of instructions that could be done | {s.refusals} | 0 (each is unjustified) |",
              f"| impossible instructions refused | {s.impossible_refused} / {s.impossible} | all |",
+             f"| ... refused for the right reason (card not there, or several fit) | {s.impossible_refused_rightly} "
+             f"/ {s.impossible} | all |",
              f"| faults | {s.faults} | 0 |", "",
              "By source: " + "; ".join(f"{k}: {v['trials']} trials, right card {v['right_card']}, within 10 mm "
-                                      f"{v['within_10mm']}, refused {v['refused']}" for k, v in s.by_source.items()), ""]
+                                      f"{v['within_10mm']}, refused {v['refused']}" for k, v in s.by_source.items()), "",
+             "By what the instruction asks (rel: beside an anchor card; between: between two cards; place: a "
+             "place on the table; self: a step from where the card is; blocks: a Blocks sentence):", "",
+             "| kind | trials | right card | within 10 mm | refused |", "|---|---|---|---|---|",
+             *(f"| {k} | {v['trials']} | {v['right_card']} | {v['within_10mm']} | {v['refused']} |"
+               for k, v in sorted(s.by_kind.items(), key=lambda kv: -kv[1]["trials"])), "",
+             "Unjustified refusals by the check that refused: "
+             + ("; ".join(f"{k} {n}" for k, n in s.refusal_kinds.items()) or "none"), ""]
     refused = [r for r in results if r.outcome in ("refused", "fault") and not r.trial.impossible]
     if refused:
         lines += ["## Refusals and faults of instructions that could be done (first 30)", "",
