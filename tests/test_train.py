@@ -174,3 +174,89 @@ def test_selection_only_examples_mask_the_end_loss():
     start_only = (out.start - data.start).abs().sum(1).sum() / 2
     end_move = (out.end[1] - data.end[1]).abs().sum() / 2
     assert torch.allclose(full, start_only + end_move)
+
+
+_TRANSPOSED = {"left of": (-1, 0), "right of": (1, 0), "above": (0, 1), "below": (0, -1),
+               "bottom of": (0, -1), "top of": (0, 1), "right": (1, 0), "left": (-1, 0)}
+
+
+def test_transposition_keeps_the_labels_true(tmp_path):
+    """x <-> y with the direction words mapped, on top of renumbering and both mirrors: the words
+    after the transformation still say where the end lies relative to the anchor."""
+    train_file, _ = make_files(tmp_path, n_train=3)
+    ex = load_blocks(train_file)
+    extra = ex[0].__class__("top bottom directly", ex[0].objects, (0, 0), (0, 0))  # the mapped words exist
+    vocab = build_vocab(ex + [extra], 20)
+    data, _ = encode(ex, vocab, 20)
+    aug = Augmenter(vocab, 20, AugmentConfig(renumber=True, mirror_x=True, mirror_y=True, translate=False,
+                                             transpose=True))
+    out = aug(data, torch.Generator().manual_seed(5))
+    seen = set()
+    for i in range(len(data)):
+        words = [vocab.words[t] for t in out.tokens[i] if t != 0]
+        if words[0] != "move":
+            continue
+        k = int(out.scene.identities[i, :, int(words[2]) - 1].argmax())
+        assert torch.allclose(out.scene.positions[i, k], out.start[i])
+        a = int(out.scene.identities[i, :, int(words[-1]) - 1].argmax())
+        step = (out.end[i] - out.scene.positions[i, a]) * 6
+        direction = " ".join(words[3:-2])
+        assert torch.allclose(step, torch.tensor(_TRANSPOSED[direction], dtype=torch.float32), atol=0.2), direction
+        seen.add(direction)
+    assert {"bottom of", "top of", "left", "right"} & seen  # some sentences were transposed
+    moved = (out.start - data.start).abs().sum(1) > 1e-6
+    assert moved.float().mean() > 0.5
+
+
+def test_transposed_words_particles_and_blocked_sentences(tmp_path):
+    train_file, _ = make_files(tmp_path, n_train=1)
+    ex = load_blocks(train_file)
+    texts = ["pick it up and place it right above block 3 in the northwest corner",
+             "move block 2 up one row and to the highest spot"]
+    vocab = build_vocab([ex[0].__class__(t, ex[0].objects, (0, 0), (0, 0)) for t in texts + ["top column directly southeast"]], 20)
+    aug = Augmenter(vocab, 20, AugmentConfig(transpose=True))
+    data, _ = encode([ex[0].__class__(t, ex[0].objects, (0, 0), (0, 0)) for t in texts], vocab, 20)
+    words = [vocab.words[t] for t in aug.transposed_tokens(data.tokens)[0] if t != 0]
+    assert " ".join(words) == "pick it up and place it directly right block 3 in the southeast corner"
+    assert bool(aug.no_transpose[data.tokens[1]].any())  # "highest" has no transposed word: left as it is
+    plain = Augmenter(vocab, 20, AugmentConfig(renumber=False, mirror_x=False, mirror_y=False, translate=False,
+                                                transpose=True))
+    for seed in range(8):
+        out = plain(data, torch.Generator().manual_seed(seed))
+        assert torch.equal(out.tokens[1], data.tokens[1]) and torch.equal(out.scene.positions[1], data.scene.positions[1])
+
+
+def test_weight_average_is_saved_and_resumes_exactly(tmp_path):
+    from cardbot.model.lang_unet import LangUNet, LangUNetConfig
+    from cardbot.training.loop import WeightAverage
+
+    m = LangUNet(LangUNetConfig(vocab_size=30, channels=8, embed_dim=16, lstm_hidden=16))
+    avg = WeightAverage(m, 0.5)
+    p0 = [p.detach().clone() for p in m.parameters()]
+    with torch.no_grad():
+        for p in m.parameters():
+            p.add_(1.0)
+    avg.update(m)  # step 1: decay min(0.5, 2/11) = 2/11
+    for a, p in zip(avg.model.parameters(), p0):
+        assert torch.allclose(a, p * (2 / 11) + (p + 1.0) * (9 / 11), atol=1e-6)
+    with pytest.raises(Exception, match="ema_decay"):
+        WeightAverage(m, 1.5)
+
+    train_file, dev_file = make_files(tmp_path, n_train=3, n_dev=1)
+    tr, dev = load_blocks(train_file), load_blocks(dev_file)
+    cfg = dict(ema_decay=0.9, end_smoothing=0.1, augment=AugmentConfig(transpose=True))
+    straight = tmp_path / "a" / "m.pt"
+    r = train(tr, dev, straight, tiny_config(epochs=2, **cfg), progress=False)
+    assert "raw_dev" in r["history"][-1] and r["history"][-1]["dev"] != r["history"][-1]["raw_dev"]
+    last = torch.load(paths_for(straight)[1], weights_only=True)
+    split = tmp_path / "b" / "m.pt"
+    train(tr, dev, split, tiny_config(epochs=1, **cfg), progress=False)
+    best1, last1 = torch.load(split, weights_only=True), torch.load(paths_for(split)[1], weights_only=True)
+    assert best1["epoch"] == 1  # the first epoch always improves: the saved model is the average
+    assert any(not torch.equal(v, last1["state_dict"][k]) for k, v in best1["state_dict"].items())
+    for k, v in best1["state_dict"].items():
+        assert torch.equal(v, last1["ema"]["state_dict"][k]), k
+    train(tr, dev, split, tiny_config(epochs=2, **cfg), resume=True, progress=False)
+    b = torch.load(paths_for(split)[1], weights_only=True)
+    for k in last["ema"]["state_dict"]:
+        assert torch.equal(last["ema"]["state_dict"][k], b["ema"]["state_dict"][k]), k

@@ -82,7 +82,9 @@ def blocks(
 CARDS_EPOCHS = 5
 CARDS_BLOCKS_REPEAT = 3
 CARDS_MODEL = {"end_offset": True}
-CARDS_TRAIN = {"warmup_epochs": 0.2, "vocab_min_count": 2}  # an epoch is ~14x a Blocks epoch
+CARDS_TRAIN = {"warmup_epochs": 0.2, "vocab_min_count": 2,  # an epoch is ~14x a Blocks epoch
+               "ema_decay": 0.0, "end_smoothing": 0.0}  # the card model was trained before these existed
+CARDS_AUG = {"transpose": False}  # so this command keeps reproducing the shipped card model
 
 
 @train_app.command("cards")
@@ -98,6 +100,9 @@ def cards(
     threads: Annotated[int, typer.Option("--threads", help="torch threads per process.")] = 1,
     seed: Annotated[int, typer.Option("--seed")] = 0,
     set_: Annotated[list[str], typer.Option("--set", help="Override a recipe field: model.X=, aug.X= or a train field.")] = [],
+    init_from: Annotated[Optional[Path], typer.Option("--init-from", help="Start from this checkpoint's vocabulary and "
+                                                      "weights (e.g. the shipped model, to add the anchor end with "
+                                                      "--set model.end_anchor=true).")] = None,
 ) -> None:
     """Train the card-language model: generated card scenes + Blocks sentences read as cards,
     selected on the cards dev split + Blocks dev (never on heldout)."""
@@ -120,7 +125,7 @@ def cards(
     try:
         cfg = dataclasses.replace(base, device=device, threads=threads, seed=seed,
                                   epochs=epochs if epochs is not None else CARDS_EPOCHS,
-                                  augment=dataclasses.replace(base.augment, **aug),
+                                  augment=dataclasses.replace(base.augment, **{**CARDS_AUG, **aug}),
                                   model={**base.model, **CARDS_MODEL, **model,
                                          "n_identities": card_identity.N_IDENTITIES}, **{**CARDS_TRAIN, **extra})
     except TypeError as e:
@@ -144,7 +149,7 @@ def cards(
               f"{len(blocks_dev)} Blocks dev; best -> {target}")
     result = train(train_ex, card_dev, target, cfg, data_meta=meta, resume=resume, augmentable=flags,
                    extra_dev={"blocks": blocks_dev}, n_numbers=card_identity.N_NUMBERS,
-                   checkpoint_meta={"identity_encoding": card_identity.NAME})
+                   checkpoint_meta={"identity_encoding": card_identity.NAME}, init_from=init_from)
     if result["history"]:
         def total(r: dict) -> float:
             return sum(d["start"]["ta"] + d["end"]["ta"] for d in (r["dev"], r["dev_blocks"]))

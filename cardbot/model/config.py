@@ -45,6 +45,9 @@ class LangUNetConfig:
     end_offset: bool = False  # the end map predicts a sub-cell offset per cell (2 more output maps):
     #                          a card world's ends (anchor + one pitch) lie off the cell lattice, up to
     #                          half a cell (0.083) from a cell centre, more than the TA tolerance (0.05)
+    end_anchor: bool = False  # a second end, exact by construction: the mean of one or two cards' positions
+    #                          (or the table centre) plus a step in half pitches, with a gate choosing it
+    #                          or the heat map's end (model/anchor_end.py)
 
     def grid(self) -> Grid:
         return Grid(self.grid_width, self.grid_height, self.grid_cell)

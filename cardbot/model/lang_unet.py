@@ -19,6 +19,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from .anchor_end import AnchorEnd, AnchorEndOutput, cell_positions
 from .config import LangUNetConfig
 
 __all__ = ["LangUNet", "LangUNetConfig", "LangUNetEnsemble", "LangUNetOutput"]
@@ -33,6 +34,8 @@ class LangUNetOutput(NamedTuple):
     logits: torch.Tensor  # (B, 2, H, W) before the softmax (for an optional cell loss)
     end_coords: torch.Tensor | None = None  # (B, 2, H, W) the board point each cell stands for in the
     #                                         end map (for a loss on the label's cell)
+    anchor: AnchorEndOutput | None = None  # config.end_anchor: the end read off the cards (training:
+    #                                        `end` stays the heat map's; inference: the gate's choice)
 
 
 class InstructionEncoder(nn.Module):
@@ -112,7 +115,11 @@ class LangUNet(nn.Module):
         self.head_conv = (nn.Conv2d(c.channels + n_local, c.channels, c.kernel, padding=c.kernel // 2)
                           if c.full_res_head else None)
         n_out = 2 + (4 if c.refine == "learned" else 0) + (2 if c.end_offset else 0)
-        self.out = nn.Conv2d(c.channels + (0 if c.full_res_head else n_local), n_out, 1)
+        n_feat = c.channels + (0 if c.full_res_head else n_local)
+        self.out = nn.Conv2d(n_feat, n_out, 1)
+        if c.end_anchor and c.tta_mirror:
+            raise ValueError("end_anchor does not combine with tta_mirror")
+        self.anchor_end = AnchorEnd(n_feat + 2, (c.heads - 2) * rel_dim, c.grid_cell) if c.end_anchor else None
         grid = c.grid()
         cy, cx = torch.meshgrid(grid.centres_y(), grid.centres_x(), indexing="ij")  # (H, W) each
         self.register_buffer("centres", torch.stack([cx, cy]), persistent=False)  # (2, H, W)
@@ -124,8 +131,15 @@ class LangUNet(nn.Module):
     def forward(self, tokens: torch.Tensor, token_mask: torch.Tensor, x: torch.Tensor,
                 s: torch.Tensor, f: torch.Tensor) -> LangUNetOutput:
         """tokens (B, T) long, token_mask (B, T) bool, X (B, N_o, H, W), S (B, 1, H, W), F (B, 2, H, W)."""
-        logits, o, attn = self.score_maps(tokens, token_mask, x, s, f)
-        return self.decode_maps(logits, o, attn, f)
+        if self.anchor_end is None:
+            logits, o, attn = self.score_maps(tokens, token_mask, x, s, f)
+            return self.decode_maps(logits, o, attn, f)
+        o, attn, feat, rel = self._maps(tokens, token_mask, x, s, f, features=True)
+        out = self.decode_maps(o[:, :2], o, attn, f)
+        occupied, positions = cell_positions(self.centres, f, s, self.config.grid_cell)
+        a = self.anchor_end(feat, rel, occupied, positions, hard=not self.training)
+        end = out.end if self.training else torch.where((a.gate_logit > 0)[:, None], a.end, out.end)
+        return out._replace(end=end, anchor=a)
 
     def score_maps(self, tokens, token_mask, x, s, f) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """(logits (B, 2, H, W), raw head output (B, n_out, H, W), attention (B, heads, T))."""
@@ -148,7 +162,9 @@ class LangUNet(nn.Module):
         return LangUNetOutput(points[:, 0], points[:, 1], attn, heat[:, 0], heat[:, 1], logits,
                               coords[:, 1].reshape(b, 2, h, w))
 
-    def _maps(self, tokens, token_mask, x, s, f) -> tuple[torch.Tensor, torch.Tensor]:
+    def _maps(self, tokens, token_mask, x, s, f, features: bool = False):
+        """(raw head output (B, n_out, H, W), attention); with features, also the last feature map
+        with U1 and U2 (B, C' + 2, H, W) and the relation heads (B, (heads-2) * D) for the anchor end."""
         c = self.config
         b, _, h, w = x.shape
         heads, context, attn = self.encoder(tokens, token_mask)  # (B, heads, D), (B, heads, 2h), (B, heads, T)
@@ -161,11 +177,15 @@ class LangUNet(nn.Module):
         if self.gate is not None:
             g = self.gate(rel.reshape(b, -1))  # (B, K) from e_3, e_4 (and any further heads)
             local.append(u2 * g[:, :, None, None])  # (B, K, H, W)
-        rel = rel.reshape(b, -1, 1, 1).expand(-1, -1, h, w)  # (B, (heads-2)*D, H, W)
+        rel_flat = rel.reshape(b, -1)  # (B, (heads-2)*D)
+        rel = rel_flat[:, :, None, None].expand(-1, -1, h, w)  # (B, (heads-2)*D, H, W)
         up = self.unet(torch.cat(local + [rel], 1))  # (B, C, H, W)
+        feat = torch.cat([up] + local, 1)
         if self.head_conv is not None:
-            return self.out(F.elu(self.head_conv(torch.cat([up] + local, 1)))), attn  # (B, n_out, H, W)
-        return self.out(torch.cat([up] + local, 1)), attn
+            feat = F.elu(self.head_conv(feat))  # (B, C, H, W)
+        if features:  # the anchor end sees U1 and U2 as they are: who is named, not only what the U-Net made of it
+            return self.out(feat), attn, torch.cat([feat, u1, u2], 1), rel_flat
+        return self.out(feat), attn  # (B, n_out, H, W)
 
     _MIRRORS = ((), (-1,), (-2,), (-1, -2))  # as given, mirrored in x, in y, in both
 
@@ -214,6 +234,8 @@ class LangUNetEnsemble(nn.Module):
         super().__init__()
         if members < 2:
             raise ValueError("an ensemble needs at least 2 members")
+        if config.end_anchor:
+            raise ValueError("an ensemble of end_anchor models is not supported; use one model")
         self.config = config
         self.members = nn.ModuleList(LangUNet(config) for _ in range(members))
 

@@ -12,6 +12,8 @@ from typing import Mapping, NamedTuple
 
 import numpy as np
 
+from .np_anchor_end import anchor_end
+
 UNSUPPORTED = {"tta_mirror": True}  # config values this module does not compute
 
 
@@ -150,7 +152,7 @@ class NpLangUNet:
         if c["full_res_head"]:
             z = elu(conv2d(z, p["head_conv.weight"], p["head_conv.bias"], 1, pad))
         o = conv2d(z, p["out.weight"], p["out.bias"])  # (n_out, H, W)
-        return o, attn
+        return o, attn, np.concatenate([z, u1, u2], 0), rel  # the anchor end's features: see lang_unet.py
 
     def _coords(self, f: np.ndarray, o: np.ndarray) -> np.ndarray:
         """(2 maps, 2 xy, H, W) board point each cell stands for."""
@@ -170,11 +172,11 @@ class NpLangUNet:
         """tokens (T,) ids; X (N_o, H, W), S (1, H, W), F (2, H, W) float32."""
         total, first = None, None
         for p in self.states:
-            o, attn = self._maps(p, tokens, x, s, f)
+            o, attn, feat, rel = self._maps(p, tokens, x, s, f)
             logp = log_softmax(o[:2].reshape(2, -1), -1)  # (2, HW)
             total = logp if total is None else total + logp
-            first = first or (o, attn)
-        o, attn = first
+            first = first or (o, attn, feat, rel)
+        o, attn, feat, rel = first
         prob = softmax(total / len(self.states), -1)  # (2, HW)
         coords = self._coords(f, o).reshape(2, 2, -1)  # (map, xy, HW)
         if self.c["decode"] == "softargmax":
@@ -183,7 +185,11 @@ class NpLangUNet:
             peak = prob.argmax(-1)
             points = np.stack([coords[k, :, peak[k]] for k in range(2)])
         heat = prob.reshape(2, *x.shape[1:])
-        return NpOutput(points[0], points[1], attn, heat[0], heat[1])
+        end = points[1]
+        if self.c.get("end_anchor"):  # one model (checked by the torch side's ensemble)
+            point, chosen = anchor_end(self.states[0], feat, rel, s, f, self.centres, self.c["grid_cell"])
+            end = point if chosen else end
+        return NpOutput(points[0], end, attn, heat[0], heat[1])
 
 
 def _conv1d(x: np.ndarray, w: np.ndarray, b: np.ndarray, pad: int) -> np.ndarray:

@@ -6,6 +6,11 @@
   direction words to match ("left" <-> "right"; "above" <-> "below").
 - translate: shift the scene and both labels by whole board pitches (1/6), keeping everything
   on the board, for sentences that name no absolute place (edge, centre, table, ...).
+- transpose: reflect the scene and both labels about the diagonal x = y (x <-> y), mapping the
+  direction words to match ("right" -> "top", "above" -> "right", "row" <-> "column", "east" ->
+  "north", "northwest" <-> "southeast"). With the two mirrors this gives all 8 symmetries of the
+  square board, the 90-degree rotations included. Sentences with a direction word that has no
+  transposed counterpart in the vocabulary ("highest", "front") are left as they are.
 - word_dropout: replace tokens by <unk> (a regulariser, not label-exact but label-neutral).
 
 Examples a batch marks not `augmentable` (generated card scenes, whose many phrasings the mirror
@@ -32,6 +37,32 @@ _SWAP_Y = [("top", "bottom"), ("above", "below"), ("north", "south"), ("upper", 
            ("uppermost", "lowermost"), ("beneath", "above"), ("underneath", "above"),
            ("down", "up"), ("lower", "upper")]
 
+# transposition (x <-> y) as a one-way map per word: +x -> +y, -x -> -y, +y -> +x, -y -> -x. The
+# y-words outnumber the x-words, so several map onto one ("above", "top", "up" -> "right");
+# "right of" / "top of" / "above" are all used the same way in the corpus
+_TRANSPOSE = [("right", "top"), ("left", "bottom"), ("righthand", "top"), ("lefthand", "bottom"),
+              ("rightward", "upward"), ("rightwards", "upwards"), ("leftward", "downward"),
+              ("leftwards", "downwards"), ("upward", "right"), ("upwards", "right"), ("downward", "left"),
+              ("downwards", "left"),
+              ("top", "right"), ("above", "right"), ("up", "right"), ("upper", "right"), ("over", "right"),
+              ("atop", "right"), ("ontop", "right"),
+              ("bottom", "left"), ("below", "left"), ("down", "left"), ("lower", "left"), ("under", "left"),
+              ("beneath", "left"), ("underneath", "left"),
+              ("east", "north"), ("west", "south"), ("north", "east"), ("south", "west"),
+              ("eastern", "northern"), ("western", "southern"), ("northern", "eastern"), ("southern", "western"),
+              ("northwest", "southeast"), ("southeast", "northwest"),
+              ("row", "column"), ("column", "row"), ("rows", "columns"), ("columns", "rows"),
+              ("horizontal", "vertical"), ("vertical", "horizontal"),
+              ("horizontally", "vertically"), ("vertically", "horizontally")]
+# "up" after these is a particle ("pick up", "lined up", "pick it up"), not a direction
+_UP_PARTICLE_AFTER = ["pick", "picks", "picked", "picking", "lined", "line", "lines", "lining", "match", "matches"]
+# "right" before these is an adverb ("right next to", "right above"): it becomes "directly"
+_RIGHT_ADVERB_BEFORE = ["next", "above", "below", "under", "underneath", "beneath", "beside", "on", "over",
+                        "against", "by", "at", "in"]
+# direction words the table above cannot carry over: a sentence with one is not transposed
+_NO_TRANSPOSE = ["highest", "lowest", "higher", "leftmost", "rightmost", "topmost", "bottommost", "uppermost",
+                 "lowermost", "tops", "bottoms", "front", "infront", "behind", "back", "sideways", "tright"]
+
 
 @dataclass(frozen=True)
 class AugmentConfig:
@@ -40,6 +71,7 @@ class AugmentConfig:
     mirror_y: bool = True
     translate: bool = True
     translate_step: float = 1.0 / 6.0  # shifts are whole multiples of this (the board pitch)
+    transpose: bool = False  # swap x and y with the direction words mapped (see _TRANSPOSE)
     word_dropout: float = 0.0  # probability a token becomes <unk>
 
     def to_dict(self) -> dict:
@@ -62,6 +94,18 @@ def swap_table(vocab: Vocabulary, pairs: list[tuple[str, str]]) -> torch.Tensor:
     return table
 
 
+def map_table(vocab: Vocabulary, pairs: list[tuple[str, str]]) -> torch.Tensor:
+    """(V,) long: token id -> id after the map; a pair (a, b) maps a to b only, and only when
+    both words are in the vocabulary (the first pair for a word wins)."""
+    table = torch.arange(len(vocab))
+    done: set[str] = set()
+    for a, b in pairs:
+        if a in vocab and b in vocab and a not in done:
+            table[vocab.id(a)] = vocab.id(b)
+            done.add(a)
+    return table
+
+
 # sentences with these words refer to the board itself, so the scene may not be shifted
 _ABSOLUTE = ["edge", "edges", "center", "centre", "centered", "centred", "middle", "table", "tables",
              "board", "boards", "border", "grid", "corner", "corners", "halfway", "side", "sides", "screen"]
@@ -78,6 +122,23 @@ class Augmenter:
         self.n_identities = n_identities
         self.swap_x = swap_table(vocab, _SWAP_X)
         self.swap_y = swap_table(vocab, _SWAP_Y)
+        self.transpose_table = map_table(vocab, _TRANSPOSE)  # (V,)
+        # a word whose transposed form the vocabulary lacks blocks the transposition
+        mapped = {a for a, b in _TRANSPOSE if b in vocab}
+        self.no_transpose = torch.zeros(len(vocab), dtype=torch.bool)  # (V,)
+        for w in _NO_TRANSPOSE + [a for a, _ in _TRANSPOSE if a not in mapped]:
+            if w in vocab:
+                self.no_transpose[vocab.id(w)] = True
+        self._context = None
+        if all(w in vocab for w in ("up", "right", "it", "directly")):
+            def flags(words):
+                t = torch.zeros(len(vocab), dtype=torch.bool)  # (V,)
+                for w in words:
+                    if w in vocab:
+                        t[vocab.id(w)] = True
+                return t
+            self._context = (vocab.id("up"), vocab.id("right"), vocab.id("it"), vocab.id("directly"),
+                             flags(_UP_PARTICLE_AFTER), flags(_RIGHT_ADVERB_BEFORE))
         self.absolute = torch.zeros(len(vocab), dtype=torch.bool)  # (V,)
         for w in _ABSOLUTE:
             if w in vocab:
@@ -117,6 +178,13 @@ class Augmenter:
             start[:, axis] *= sign
             end[:, axis] *= sign
             tokens = torch.where(flip[:, None], table[tokens], tokens)
+        if c.transpose:
+            # drawn for every example so the other draws do not depend on the sentences
+            flip = (torch.rand(b, generator=gen) < 0.5) & may & ~(self.no_transpose[tokens] & batch.token_mask).any(1)
+            pos = torch.where(flip[:, None, None], pos.flip(-1), pos)  # (B, M, 2): (x, y) -> (y, x)
+            start = torch.where(flip[:, None], start.flip(-1), start)
+            end = torch.where(flip[:, None], end.flip(-1), end)
+            tokens = torch.where(flip[:, None], self.transposed_tokens(tokens), tokens)
         if c.translate:
             shift = self._shifts(pos, scene.mask, start, end, batch.has_end, gen)  # (B, 2)
             shift = shift * ((~self.absolute[tokens].any(1)) & may)[:, None]  # absolute sentences stay put
@@ -128,6 +196,20 @@ class Augmenter:
         return EncodedSet(tokens, batch.token_mask, batch.refs,
                           SceneTensors(pos, ident, scene.sizes, scene.mask), start, end, batch.has_end,
                           batch.augmentable)
+
+    def transposed_tokens(self, tokens: torch.Tensor) -> torch.Tensor:
+        """(B, T) token ids after x <-> y, with "up" as a particle and "right" as an adverb kept apart."""
+        out = self.transpose_table[tokens]  # (B, T)
+        if self._context is None:
+            return out
+        up, right, it, directly, particle, adverb = self._context
+        pad = torch.zeros_like(tokens[:, :1])
+        prev = torch.cat([pad, tokens[:, :-1]], 1)  # (B, T) the token before
+        prev2 = torch.cat([pad, pad, tokens[:, :-2]], 1)[:, : tokens.shape[1]]
+        nxt = torch.cat([tokens[:, 1:], pad], 1)  # (B, T) the token after
+        keep_up = (tokens == up) & (particle[prev] | ((prev == it) & particle[prev2]))
+        out = torch.where(keep_up, tokens, out)
+        return torch.where((tokens == right) & adverb[nxt], torch.full_like(tokens, directly), out)
 
     def _shifts(self, pos, mask, start, end, has_end, gen) -> torch.Tensor:
         """A random whole-step shift per scene keeping objects and labels inside [-1, 1]: (B, 2)."""

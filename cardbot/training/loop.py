@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import sys
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -20,6 +21,7 @@ from ..data import Example
 from ..errors import ConfigError
 from ..evaluate import evaluate_encoded
 from ..language import Vocabulary, tokenize
+from ..model.anchor_end import anchor_end_loss
 from ..model.checkpoint import git_commit, make_checkpoint, read_checkpoint, save_checkpoint
 from ..model.grid import rasterise
 from ..model.lang_unet import LangUNet, LangUNetConfig, LangUNetOutput
@@ -36,6 +38,9 @@ class TrainConfig:
     lr_schedule: str = "cosine"  # "cosine" to 0 over the run | "constant" (the paper)
     warmup_epochs: float = 1.0
     ce_weight: float = 1.0  # weight of a cross-entropy on the label's cell (0 = the paper: MAE only)
+    end_smoothing: float = 0.0  # label smoothing of the end cell's cross-entropy (0 = a one-hot target)
+    ema_decay: float = 0.0  # > 0: keep an exponential moving average of the weights (per step, this
+    #                         decay); it is what is evaluated on dev, selected and saved (0 = off)
     grad_clip: float = 5.0
     seed: int = 0
     vocab_min_count: int = 1  # words seen fewer times in train read as <unk> (2: typos train <unk>)
@@ -62,7 +67,8 @@ def build_vocab(train: Sequence[Example], n_identities: int, min_count: int = 1)
                             always=[str(k) for k in range(0, max(n_identities, 40) + 1)])
 
 
-def loss_fn(out: LangUNetOutput, batch: EncodedSet, model: LangUNet, ce_weight: float) -> torch.Tensor:
+def loss_fn(out: LangUNetOutput, batch: EncodedSet, model: LangUNet, ce_weight: float,
+            end_smoothing: float = 0.0) -> torch.Tensor:
     has_end = batch.has_end.float()  # (B,)
     l_start = (out.start - batch.start).abs().sum(1)  # (B,) MAE over x and y
     l_end = (out.end - batch.end).abs().sum(1) * has_end  # (B,) masked where there is no end
@@ -76,13 +82,47 @@ def loss_fn(out: LangUNetOutput, batch: EncodedSet, model: LangUNet, ce_weight: 
             row, col = grid.cell_of(xy)
             cells.append(row * grid.width + col)  # (B,)
         ce_s = F.cross_entropy(logits[:, 0], cells[0], reduction="none")
-        ce_e = F.cross_entropy(logits[:, 1], cells[1], reduction="none") * has_end
+        ce_e = F.cross_entropy(logits[:, 1], cells[1], reduction="none", label_smoothing=end_smoothing) * has_end
         loss = loss + ce_weight * (ce_s.sum() + ce_e.sum()) / b
         if model.config.end_offset and out.end_coords is not None:
             # the label's own cell must point at the label: trains the sub-cell offset directly
             at = out.end_coords.reshape(b, 2, -1).gather(2, cells[1][:, None, None].expand(b, 2, 1))[..., 0]  # (B, 2)
             loss = loss + ce_weight * ((at - batch.end).abs().sum(1) * has_end).sum() / b
+    if out.anchor is not None:  # config.end_anchor: the second end and its gate
+        loss = loss + anchor_end_loss(out.anchor, out.end, batch.end, batch.has_end,
+                                      model.anchor_end.steps) / len(batch)
     return loss
+
+
+class WeightAverage:
+    """An exponential moving average of a model's parameters (buffers copied as they are).
+    The decay ramps up as (1 + t) / (10 + t) so the first steps do not freeze the random init."""
+
+    def __init__(self, model: LangUNet, decay: float):
+        import copy
+
+        if not 0.0 < decay < 1.0:
+            raise ConfigError(f"ema_decay must be in (0, 1), not {decay}; 0.997 averages ~3 Blocks epochs")
+        self.decay, self.steps = decay, 0
+        self.model = copy.deepcopy(model).eval()
+        for p in self.model.parameters():
+            p.requires_grad_(False)
+
+    @torch.no_grad()
+    def update(self, model: LangUNet) -> None:
+        self.steps += 1
+        d = min(self.decay, (1 + self.steps) / (10 + self.steps))
+        for avg, p in zip(self.model.parameters(), model.parameters()):
+            avg.lerp_(p.detach(), 1.0 - d)  # avg = d * avg + (1 - d) * p
+        for avg, b in zip(self.model.buffers(), model.buffers()):
+            avg.copy_(b)
+
+    def state(self) -> dict:
+        return {"steps": self.steps, "state_dict": {k: v.detach().cpu().clone() for k, v in self.model.state_dict().items()}}
+
+    def load(self, state: dict) -> None:
+        self.steps = state["steps"]
+        self.model.load_state_dict(state["state_dict"])
 
 
 def _lr_at(cfg: TrainConfig, step: float, total: float) -> float:
@@ -104,13 +144,15 @@ def train(train_examples: Sequence[Example], dev_examples: Sequence[Example], ou
           cfg: TrainConfig, data_meta: dict | None = None, resume: bool = False,
           on_epoch: Callable[[dict], None] | None = None, progress: bool = True,
           augmentable: Sequence[bool] | None = None, extra_dev: dict[str, Sequence[Example]] | None = None,
-          n_numbers: int | None = None, checkpoint_meta: dict | None = None) -> dict:
+          n_numbers: int | None = None, checkpoint_meta: dict | None = None, init_from: Path | None = None) -> dict:
     """Train, keep the best-on-dev checkpoint at `out` and the resumable state next to it.
 
     augmentable: per train example, whether the augmenter may change it (default all).
     extra_dev: more dev sets ({"blocks": [...]}); the best epoch maximises the TA sum over all.
     n_numbers: identity channels that are object numbers (renumbered); default all.
-    checkpoint_meta: top-level checkpoint keys (e.g. {"identity_encoding": ...})."""
+    checkpoint_meta: top-level checkpoint keys (e.g. {"identity_encoding": ...}).
+    init_from: a checkpoint to start from (its vocabulary and weights; layers the new config adds,
+    such as the anchor end, start fresh); the config is cfg.model, the optimiser starts anew."""
     world, rank = int(os.environ.get("WORLD_SIZE", "1")), int(os.environ.get("RANK", "0"))
     if world > 1 and not dist.is_initialized():
         dist.init_process_group("nccl" if cfg.device == "cuda" else "gloo")
@@ -123,13 +165,16 @@ def train(train_examples: Sequence[Example], dev_examples: Sequence[Example], ou
     if resume and not last_path.is_file():
         raise ConfigError(f"--resume: {last_path} not found; train without --resume first")
     state = read_checkpoint(last_path) if resume else None
+    init = read_checkpoint(init_from) if init_from is not None and state is None else None
     torch.manual_seed(cfg.seed)
     base = LangUNetConfig(**cfg.model)
-    vocab = Vocabulary(tuple(state["vocabulary"])) if state else build_vocab(train_examples, base.n_identities,
-                                                                                    cfg.vocab_min_count)
+    words = (state or init or {}).get("vocabulary")
+    vocab = Vocabulary(tuple(words)) if words else build_vocab(train_examples, base.n_identities, cfg.vocab_min_count)
     mcfg = LangUNetConfig.from_dict(state["model_config"]) if state else LangUNetConfig(
         **{**cfg.model, "vocab_size": len(vocab)})
     model = LangUNet(mcfg).to(device)
+    if init is not None:
+        _warm_start(model, init, init_from)
     train_set, unknown_train = encode(train_examples, vocab, mcfg.n_identities, augmentable)
     dev_set, unknown_dev = encode(dev_examples, vocab, mcfg.n_identities)
     extra_sets = {name: encode(ex, vocab, mcfg.n_identities)[0] for name, ex in (extra_dev or {}).items()}
@@ -140,12 +185,17 @@ def train(train_examples: Sequence[Example], dev_examples: Sequence[Example], ou
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     gen = torch.Generator().manual_seed(cfg.seed * 1000 + rank)
     epoch0, best, history, seconds = 0, -1.0, [], 0.0
+    ema = WeightAverage(model, cfg.ema_decay) if cfg.ema_decay > 0 else None
     if state:
         model.load_state_dict(state["state_dict"])
         opt.load_state_dict(state["optimizer"])
         gen.set_state(state["rng"]["generator"])
         torch.set_rng_state(state["rng"]["torch"])  # dropout draws from the global generator
         epoch0, best, history, seconds = state["epoch"], state["best_score"], state["history"], state["train_seconds"]
+        if ema is not None:
+            if "ema" not in state:
+                raise ConfigError(f"--resume: {last_path} has no weight average; resume with ema_decay=0")
+            ema.load(state["ema"])
     net = model
     if world > 1:
         net = torch.nn.parallel.DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None)
@@ -171,19 +221,24 @@ def train(train_examples: Sequence[Example], dev_examples: Sequence[Example], ou
                 batch = augment(train_set.take(mine[k * cfg.batch_size:(k + 1) * cfg.batch_size]), gen)
                 x, s, f = rasterise(grid, batch.scene)
                 out_b = net(batch.tokens.to(device), batch.token_mask.to(device), x.to(device), s.to(device), f.to(device))
-                loss = loss_fn(out_b, _to(batch, device), model, cfg.ce_weight)
+                loss = loss_fn(out_b, _to(batch, device), model, cfg.ce_weight, cfg.end_smoothing)
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
                 if cfg.grad_clip > 0:
                     torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
                 opt.step()
+                if ema is not None:
+                    ema.update(model)
                 total += loss.detach().item()
                 bar.step(k + 1, steps_per_epoch, total / (k + 1))
             row = {"epoch": epoch + 1, "loss": total / steps_per_epoch}
+            scored = model if ema is None else ema.model  # what is evaluated, selected and saved
             if rank == 0:
-                row["dev"] = evaluate_encoded(model, dev_set)
+                row["dev"] = evaluate_encoded(scored, dev_set)
+                if ema is not None:
+                    row["raw_dev"] = evaluate_encoded(model, dev_set)  # the weights as trained, for comparison
                 for name, dset in extra_sets.items():
-                    row["dev_" + name] = evaluate_encoded(model, dset)
+                    row["dev_" + name] = evaluate_encoded(scored, dset)
             seconds += time.time() - t0  # training and the dev evaluation, not the saving
             row["seconds"] = round(seconds, 1)
             if rank == 0:
@@ -193,13 +248,14 @@ def train(train_examples: Sequence[Example], dev_examples: Sequence[Example], ou
                 if improved:
                     best = score
                     extra_metrics = {"extra_dev_metrics": extra_rows} if extra_rows else {}
-                    save_checkpoint(make_checkpoint(model, vocab, **meta, **extra_metrics, dev_metrics=row["dev"], epoch=epoch + 1,
+                    save_checkpoint(make_checkpoint(scored, vocab, **meta, **extra_metrics, dev_metrics=row["dev"], epoch=epoch + 1,
                                                     train_seconds=round(seconds, 1), created=_now()), best_path)
                 history.append(row)
                 save_checkpoint(make_checkpoint(model, vocab, **meta, dev_metrics=row["dev"], epoch=epoch + 1,
                                                 train_seconds=round(seconds, 1), created=_now(),
                                                 optimizer=opt.state_dict(), rng={"generator": gen.get_state(), "torch": torch.get_rng_state()},
-                                                best_score=best, history=history), last_path)
+                                                best_score=best, history=history,
+                                                **({"ema": ema.state()} if ema is not None else {})), last_path)
                 with open(log_path, "a", encoding="utf-8") as fh:
                     fh.write(json.dumps(row) + "\n")
                 bar.epoch_done(row, improved)
@@ -211,6 +267,19 @@ def train(train_examples: Sequence[Example], dev_examples: Sequence[Example], ou
         bar.close()
     return {"best_score": best, "history": history, "train_seconds": seconds, "best_path": str(best_path),
             "unknown_train_words": len(set(unknown_train)), "unknown_dev_words": sorted(set(unknown_dev))}
+
+
+def _warm_start(model: LangUNet, ckpt: dict, path: Path) -> None:
+    """Load a checkpoint's weights into a model that may have more layers (never fewer, nor other shapes)."""
+    own = model.state_dict()
+    bad = [k for k, v in ckpt["state_dict"].items() if k not in own or own[k].shape != v.shape]
+    if bad:
+        raise ConfigError(f"--init-from {path}: its weights do not fit this model ({', '.join(bad[:3])}); "
+                          "use the same model settings as that checkpoint")
+    missing, _ = model.load_state_dict(ckpt["state_dict"], strict=False)
+    if missing:
+        print(f"warm start from {path}: new layers {sorted({k.rsplit('.', 2)[0] for k in missing})}",
+              file=sys.stderr, flush=True)
 
 
 def _to(b: EncodedSet, device: torch.device) -> EncodedSet:
@@ -255,6 +324,8 @@ class _Progress:
         for name in (k for k in row if k.startswith("dev_")):
             e = row[name]
             dev += f"; {name[4:]} start {e['start']['ta']:.1%} end {e['end']['ta']:.1%}"
+        if "raw_dev" in row:  # with a weight average, the raw weights too
+            dev += f" (raw weights: start {row['raw_dev']['start']['ta']:.1%} end {row['raw_dev']['end']['ta']:.1%})"
         self.p.update(self.task, advance=1, dev=dev)
         self.err.print(f"epoch {row['epoch']}: loss {row['loss']:.4f}, {dev}, "
                        f"end MSE {d['end']['mse']:.4f}{' (best, saved)' if improved else ''} [{row['seconds']:.0f}s]")

@@ -1,0 +1,125 @@
+"""The end point read off the cards themselves (LangUNetConfig.end_anchor; not in the paper).
+
+People place a card relative to others: "left of the 5" is the 5's position one pitch to the left,
+"between the 5 and the 9" the middle of the two, "in the top left corner" a place on the table.
+The heat map's end is a grid cell plus a learned offset, a centimetre or two off such a spot (and
+a midpoint of two distant cards is hard for a convolution to find). This head says the same thing
+the exact way:
+
+    end = (anchor_1 + anchor_2) / 2 + step
+
+- anchor_j: one of the occupied cells (at the exact position of the card in it, from the offset
+  channels F) or the table's centre, chosen by a 1x1 convolution of the last feature map (which
+  has the U-Net's view of the whole scene) and a sentence logit for the table;
+- step: per axis one of -4.5 .. 4.5 pitches by halves (half a card, a card, two cards, the table's
+  corners at 0.75 = 4.5 pitches), from the relation heads [e_3; e_4; ...];
+- a gate, also from the relation heads, says whether this end or the heat map's end is meant
+  (Blocks ends lie on the board's lattice, not at a block plus whole steps).
+
+Training uses the soft versions (softmax-weighted anchors and steps, the gate's logit for a loss);
+inference takes the likeliest anchor, step and branch, so a right answer is exact.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import torch
+import torch.nn as nn
+
+STEP_BINS = 19  # steps -9..9 half pitches per axis
+STEP_UNIT = 0.5  # pitches per bin
+
+
+class AnchorEndOutput(NamedTuple):
+    end: torch.Tensor  # (B, 2) board units
+    gate_logit: torch.Tensor  # (B,) > 0: this end is meant, not the heat map's
+    anchor_weights: torch.Tensor  # (B, 2 slots, H*W + 1) over cells, then the table centre
+    step_weights: torch.Tensor  # (B, 2 xy, STEP_BINS)
+    candidates: torch.Tensor  # (B, 2 xy, H*W + 1) where each anchor choice lies
+    valid: torch.Tensor  # (B, H*W + 1) bool: the choices that are a card (or the table)
+    anchors: torch.Tensor  # (B, 2 slots, 2 xy) the weighted anchors
+    step: torch.Tensor  # (B, 2) the weighted step
+
+
+class AnchorEnd(nn.Module):
+    def __init__(self, feat_channels: int, rel_features: int, cell: float):
+        super().__init__()
+        self.anchor = nn.Conv2d(feat_channels, 2, 1)  # (B, 2 slots, H, W) logits
+        self.table = nn.Linear(rel_features, 2)  # per slot: the table's centre as the anchor
+        self.step = nn.Linear(rel_features, 2 * STEP_BINS)  # x and y steps
+        self.gate = nn.Linear(rel_features, 1)
+        nn.init.constant_(self.gate.bias, -2.0)  # start by trusting the heat map (a warm start keeps its end)
+        bins = (torch.arange(STEP_BINS, dtype=torch.float32) - (STEP_BINS - 1) / 2) * STEP_UNIT * cell
+        self.register_buffer("steps", bins, persistent=False)  # (STEP_BINS,) board units
+
+    def forward(self, feat: torch.Tensor, rel: torch.Tensor, occupied: torch.Tensor, positions: torch.Tensor,
+                hard: bool) -> AnchorEndOutput:
+        """feat (B, C, H, W); rel (B, R); occupied (B, H, W) bool; positions (B, 2, H, W) board xy of
+        the card in each cell (anything where no card is)."""
+        b = feat.shape[0]
+        cells = self.anchor(feat).flatten(2)  # (B, 2, HW)
+        cells = cells.masked_fill(~occupied.flatten(1)[:, None, :], float("-inf"))
+        logits = torch.cat([cells, self.table(rel)[:, :, None]], -1)  # (B, 2, HW + 1)
+        valid = torch.cat([occupied.flatten(1), occupied.new_ones(b, 1)], -1)  # (B, HW + 1)
+        where = torch.cat([positions.flatten(2), positions.new_zeros(b, 2, 1)], -1)  # (B, xy, HW + 1)
+        step_logits = self.step(rel).view(b, 2, STEP_BINS)  # (B, xy, bins)
+        if hard:
+            w = nn.functional.one_hot(logits.argmax(-1), logits.shape[-1]).to(feat.dtype)  # (B, 2, HW + 1)
+            sw = nn.functional.one_hot(step_logits.argmax(-1), STEP_BINS).to(feat.dtype)  # (B, xy, bins)
+        else:
+            w, sw = torch.softmax(logits, -1), torch.softmax(step_logits, -1)
+        anchors = torch.einsum("bsp,bcp->bsc", w, where)  # (B, 2 slots, xy)
+        step = sw @ self.steps  # (B, 2)
+        return AnchorEndOutput(anchors.mean(1) + step, self.gate(rel)[:, 0], w, sw, where, valid, anchors, step)
+
+
+def cell_positions(centres: torch.Tensor, f: torch.Tensor, s: torch.Tensor, cell: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """(occupied (B, H, W) bool, positions (B, 2, H, W)): where the card in each cell lies exactly,
+    from the cell centres (2, H, W) and the sub-cell offsets F (B, 2, H, W) in half cells."""
+    return s[:, 0] > 0, centres[None] + f * (cell / 2)
+
+
+EXPLAINED = 1e-3  # board units: a label this close to anchors + steps is explained by them
+
+
+def explain(candidates: torch.Tensor, valid: torch.Tensor, target: torch.Tensor, steps: torch.Tensor):
+    """The anchors and step that put an end exactly on each label, found from the label alone:
+    over every pair of choices (a card twice for "left of the 5", two cards for "between", the
+    table), the step is the bin nearest label - their mean; the pair with the smallest remainder
+    wins, one card before two when both fit. Returns (slot 1, slot 2 (B,) choice indices,
+    step bins (B, xy), remainder (B,) board units)."""
+    b, _, k = candidates.shape
+    c = candidates.transpose(1, 2)  # (B, K, xy)
+    mid = (c[:, :, None, :] + c[:, None, :, :]) / 2  # (B, K, K, xy)
+    want = target[:, None, None, :] - mid  # (B, K, K, xy)
+    unit = float(steps[1] - steps[0])
+    bins = torch.round((want - steps[0]) / unit).clamp(0, len(steps) - 1).long()  # (B, K, K, xy)
+    rest = (want - steps[bins]).abs().sum(-1)  # (B, K, K)
+    pair_ok = valid[:, :, None] & valid[:, None, :]  # (B, K, K)
+    two = ~torch.eye(k, dtype=torch.bool, device=c.device)[None]  # (1, K, K)
+    rest = torch.where(pair_ok, rest + two * 1e-6, torch.full_like(rest, float("inf")))  # one card first
+    best = rest.flatten(1).argmin(1)  # (B,)
+    p, q = best // k, best % k
+    ar = torch.arange(b, device=c.device)
+    return p, q, bins[ar, p, q], rest.flatten(1)[ar, best]
+
+
+def anchor_end_loss(out: AnchorEndOutput, heat_end: torch.Tensor, target: torch.Tensor, has_end: torch.Tensor,
+                    steps: torch.Tensor) -> torch.Tensor:
+    """Sum over the batch: cross-entropies towards the anchors and step that explain the label
+    (`explain`; only where some do: a Blocks end on the board's lattice may have none), and a
+    logistic loss teaching the gate which end, this or the heat map's, is nearer the label."""
+    with torch.no_grad():
+        p, q, bins, rest = explain(out.candidates, out.valid, target, steps)
+    explained = (rest < EXPLAINED).to(target.dtype)  # (B,)
+    logw = torch.log(out.anchor_weights.clamp_min(1e-12))  # (B, 2, K)
+    logs = torch.log(out.step_weights.clamp_min(1e-12))  # (B, xy, bins)
+    ce = -(logw[:, 0].gather(1, p[:, None])[:, 0] + logw[:, 1].gather(1, q[:, None])[:, 0]
+           + logs.gather(2, bins[:, :, None])[..., 0].sum(1))  # (B,)
+    err_anchor = (out.end - target).abs().sum(1)  # (B,)
+    err_heat = (heat_end.detach() - target).abs().sum(1)  # (B,)
+    prefer = ((err_anchor.detach() < err_heat) & (explained > 0)).to(target.dtype)  # (B,)
+    gate = nn.functional.binary_cross_entropy_with_logits(out.gate_logit, prefer, reduction="none")  # (B,)
+    m = has_end.to(target.dtype)
+    return ((ce * explained + gate) * m).sum()

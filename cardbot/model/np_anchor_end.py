@@ -1,0 +1,29 @@
+"""The anchor end (model/anchor_end.py) at inference, in numpy: the likeliest anchors and steps."""
+
+from __future__ import annotations
+
+from typing import Mapping
+
+import numpy as np
+
+STEP_BINS, STEP_UNIT = 19, 0.5  # as model/anchor_end.py
+
+
+def anchor_end(p: Mapping[str, np.ndarray], feat: np.ndarray, rel: np.ndarray, s: np.ndarray, f: np.ndarray,
+               centres: np.ndarray, cell: float) -> tuple[np.ndarray, bool]:
+    """(end (2,) board, whether the gate chooses it over the heat map's end).
+
+    feat (C, H, W) the last feature map, rel (R,) the relation heads, S (1, H, W), F (2, H, W),
+    centres (2, H, W) the cell centres."""
+    w, b = p["anchor_end.anchor.weight"][:, :, 0, 0], p["anchor_end.anchor.bias"]  # (2, C), (2,)
+    cells = np.tensordot(w, feat, axes=(1, 0)).reshape(2, -1) + b[:, None]  # (2, HW)
+    cells = np.where(s.reshape(1, -1) > 0, cells, -np.inf)  # only cells holding a card
+    table = p["anchor_end.table.weight"] @ rel + p["anchor_end.table.bias"]  # (2,)
+    logits = np.concatenate([cells, table[:, None]], 1)  # (2, HW + 1)
+    where = np.concatenate([(centres + f * (cell / 2)).reshape(2, -1), np.zeros((2, 1), np.float32)], 1)  # (xy, HW+1)
+    anchors = where[:, logits.argmax(1)]  # (xy, 2 slots)
+    steps = ((np.arange(STEP_BINS) - (STEP_BINS - 1) / 2) * STEP_UNIT * cell).astype(np.float32)  # (bins,)
+    step_logits = (p["anchor_end.step.weight"] @ rel + p["anchor_end.step.bias"]).reshape(2, STEP_BINS)
+    end = anchors.mean(1) + steps[step_logits.argmax(1)]  # (2,)
+    gate = float(p["anchor_end.gate.weight"][0] @ rel + p["anchor_end.gate.bias"][0])
+    return end.astype(np.float32), gate > 0

@@ -1,0 +1,141 @@
+"""The anchor end (LangUNetConfig.end_anchor): exact decoding, numpy == torch, warm start, learning."""
+
+import random
+
+import numpy as np
+import pytest
+import torch
+
+from cardbot.data import Example
+from cardbot.errors import ConfigError
+from cardbot.model.anchor_end import STEP_BINS, AnchorEnd, cell_positions
+from cardbot.model.config import LangUNetConfig
+from cardbot.model.grid import SceneObject, rasterise, rasterise_np, scene_tensors
+from cardbot.model.lang_unet import LangUNet
+from cardbot.model.np_lang_unet import NpLangUNet
+
+P = 1.0 / 6.0
+TINY = dict(channels=8, embed_dim=16, lstm_hidden=16, n_identities=20, end_offset=True)
+
+
+def _one_hot(k: int, n: int = 20) -> tuple[float, ...]:
+    return tuple(1.0 if i == k else 0.0 for i in range(n))
+
+
+def test_hard_decoding_is_a_card_position_plus_whole_steps():
+    head = AnchorEnd(feat_channels=3, rel_features=4, cell=P)
+    grid = LangUNetConfig().grid()
+    objs = [SceneObject((0.21, -0.07), _one_hot(0), 0.15), SceneObject((-0.4, 0.33), _one_hot(1), 0.15)]
+    _, s, f = rasterise(grid, scene_tensors([objs], 20))
+    cy, cx = torch.meshgrid(grid.centres_y(), grid.centres_x(), indexing="ij")
+    occupied, positions = cell_positions(torch.stack([cx, cy]), f, s, grid.cell)
+    assert int(occupied.sum()) == 2
+    with torch.no_grad():  # make slot 1 and 2 both want the first card's cell, the step +1 pitch in x
+        feat = torch.zeros(1, 3, 13, 13)
+        row, col = grid.cell_of(torch.tensor([[0.21, -0.07]]))
+        feat[0, 0, row, col] = 10.0
+        head.anchor.weight.zero_()
+        head.anchor.weight[:, 0] = 1.0
+        head.anchor.bias.zero_()
+        head.table.weight.zero_()
+        head.table.bias.fill_(-50.0)
+        head.step.weight.zero_()
+        bias = torch.full((2, STEP_BINS), -5.0)
+        bias[0, (STEP_BINS - 1) // 2 + 2] = 5.0  # x: +2 half pitches
+        bias[1, (STEP_BINS - 1) // 2] = 5.0  # y: no step
+        head.step.bias.copy_(bias.flatten())
+    out = head(feat, torch.zeros(1, 4), occupied, positions, hard=True)
+    np.testing.assert_allclose(out.end[0].numpy(), [0.21 + P, -0.07], atol=1e-6)  # exact, off the lattice
+    soft = head(feat, torch.zeros(1, 4), occupied, positions, hard=False)
+    assert torch.allclose(soft.anchor_weights.sum(-1), torch.ones(1, 2))
+    empty = ~occupied.flatten(1)
+    assert float(soft.anchor_weights.detach()[0, :, :-1][:, empty[0]].sum()) == 0.0  # never a cell without a card
+    with torch.no_grad():  # the table as the anchor: the end is a step from its centre
+        head.table.bias.fill_(50.0)
+    np.testing.assert_allclose(head(feat, torch.zeros(1, 4), occupied, positions, hard=True).end[0].numpy(),
+                               [P, 0.0], atol=1e-6)
+
+
+def test_the_label_alone_says_which_cards_and_step_explain_it():
+    from cardbot.model.anchor_end import explain
+
+    cards = torch.tensor([[0.12, -0.31], [-0.4, 0.05], [0.52, 0.2]])  # off the lattice
+    cand = torch.cat([cards, torch.zeros(1, 2)]).T[None]  # (1, xy, 4): three cards and the table
+    valid = torch.ones(1, 4, dtype=torch.bool)
+    steps = (torch.arange(STEP_BINS) - (STEP_BINS - 1) / 2) * 0.5 * P
+    centre = (STEP_BINS - 1) // 2
+    cases = [(cards[1] + torch.tensor([-P, 0.0]), {1}, (centre - 2, centre)),  # left of card 1
+             ((cards[0] + cards[2]) / 2, {0, 2}, (centre, centre)),  # between cards 0 and 2
+             (torch.tensor([-0.75, 0.75]), {3}, (0, STEP_BINS - 1)),  # the table's top left corner
+             (cards[2] + torch.tensor([0.5 * P, -1.5 * P]), {2}, (centre + 1, centre - 3))]
+    for target, which, bins in cases:
+        p, q, b, rest = explain(cand, valid, target[None], steps)
+        assert {int(p), int(q)} == which and tuple(b[0].tolist()) == bins and float(rest) < 1e-5, target
+    p, q, b, rest = explain(cand, valid, torch.tensor([[0.0333, 0.5]]), steps)  # no card explains it
+    assert float(rest) > 1e-3
+
+
+@pytest.mark.parametrize("gate", [-5.0, 5.0])
+def test_numpy_network_matches_torch_with_the_anchor_end(gate):
+    torch.manual_seed(1)
+    cfg = LangUNetConfig(vocab_size=30, **{**TINY, "n_identities": 26}, end_anchor=True)
+    model = LangUNet(cfg).eval()
+    with torch.no_grad():
+        model.anchor_end.gate.bias.fill_(gate)
+    rng = np.random.default_rng(0)
+    objs = [SceneObject(tuple(rng.uniform(-0.8, 0.8, 2)), tuple(rng.random(26)), 0.15) for _ in range(5)]
+    tokens = np.array([3, 8, 2, 15, 4])
+    x, s, f = rasterise(cfg.grid(), scene_tensors([objs], 26))
+    with torch.no_grad():
+        ref = model(torch.tensor(tokens[None]), torch.ones(1, 5, dtype=torch.bool), x, s, f)
+    net = NpLangUNet(cfg.to_dict(), [{k: v.numpy() for k, v in model.state_dict().items()}])
+    got = net(tokens, *rasterise_np(cfg.grid(), objs, 26))
+    chosen = ref.anchor.end[0] if gate > 0 else None
+    np.testing.assert_allclose(got.end, ref.end[0].numpy(), atol=1e-5)
+    if chosen is not None:
+        np.testing.assert_allclose(got.end, chosen.numpy(), atol=1e-5)
+    np.testing.assert_allclose(got.start, ref.start[0].numpy(), atol=1e-5)
+
+
+def test_warm_start_keeps_the_old_weights_and_adds_the_head(tmp_path):
+    from cardbot.training.loop import _warm_start
+
+    old = LangUNet(LangUNetConfig(vocab_size=30, **TINY))
+    new = LangUNet(LangUNetConfig(vocab_size=30, **TINY, end_anchor=True))
+    _warm_start(new, {"state_dict": old.state_dict()}, tmp_path / "old.pt")
+    for k, v in old.state_dict().items():
+        assert torch.equal(new.state_dict()[k], v), k
+    wider = LangUNet(LangUNetConfig(vocab_size=30, **{**TINY, "channels": 12}))
+    with pytest.raises(ConfigError, match="do not fit"):
+        _warm_start(new, {"state_dict": wider.state_dict()}, tmp_path / "wide.pt")
+
+
+def _relation_examples(n: int, seed: int) -> list[Example]:
+    """Cards at arbitrary (off-lattice) places; "put it left of 7" etc.: ends a card plus one pitch."""
+    rng = random.Random(seed)
+    words = {"left": (-P, 0.0), "right": (P, 0.0), "above": (0.0, P), "below": (0.0, -P)}
+    out = []
+    while len(out) < n:
+        k = rng.randint(3, 5)
+        pos = [(rng.uniform(-0.6, 0.6), rng.uniform(-0.6, 0.6)) for _ in range(k)]
+        if any(abs(a[0] - b[0]) < P and abs(a[1] - b[1]) < P for i, a in enumerate(pos) for b in pos[i + 1:]):
+            continue
+        ids = rng.sample(range(1, 21), k)
+        word = rng.choice(sorted(words))
+        a = rng.randrange(1, k)
+        end = (pos[a][0] + words[word][0], pos[a][1] + words[word][1])
+        objs = tuple(SceneObject(p, _one_hot(i - 1), 0.15) for p, i in zip(pos, ids))
+        out.append(Example(f"move block {ids[0]} {word} of block {ids[a]}", objs, pos[0], end))
+    return out
+
+
+def test_a_short_run_learns_exact_ends_off_the_lattice(tmp_path):
+    """A card plus one pitch lies up to half a cell from any cell centre, so the heat map's end
+    is rarely within the TA tolerance after a short run (about 0.1 here); the anchor end is exact."""
+    from cardbot.training.loop import TrainConfig, train
+
+    cfg = TrainConfig(epochs=6, batch_size=32, lr=5e-3, warmup_epochs=0.2, seed=0,
+                      model=dict(TINY, end_anchor=True))
+    r = train(_relation_examples(640, 0), _relation_examples(120, 1), tmp_path / "m.pt", cfg, progress=False)
+    ends = [h["dev"]["end"]["ta"] for h in r["history"]]
+    assert ends[-1] >= 0.9 and ends[0] < 0.2, ends
