@@ -80,6 +80,7 @@ class ModelOutput:
     heat_start: np.ndarray  # (H, W), row 0 = top
     heat_end: np.ndarray  # (H, W)
     positions_board: np.ndarray  # (N, 2): the cards as the model saw them
+    end_mass: float | None = None  # the anchor end's probability, when the model placed by its anchor end
 
 
 @dataclass(frozen=True)
@@ -287,7 +288,7 @@ class Assistant:
         objects = [SceneObject((float(x), float(y)), self.encoding.vector(d.card), size, d.card)
                    for d, (x, y) in zip(detections, positions)]
         p = predict(self.loaded, reading.read_as, objects)
-        return ModelOutput(p.start_board, p.end_board, p.attention, p.heat_start, p.heat_end, positions)
+        return ModelOutput(p.start_board, p.end_board, p.attention, p.heat_start, p.heat_end, positions, p.end_mass)
 
     def interpret(self, out: ModelOutput, detections: tuple) -> tuple[Pick, Place]:
         grid = self.loaded.model.config.grid()
@@ -296,7 +297,7 @@ class Assistant:
                                 self.config.min_pick_mass)
         det = detections[choice.index]
         pick = Pick(det.card, tuple(det.center_px), tuple(det.center_mm), choice.mass, choice.index)
-        spot = ip.place_point(out.end_board, out.heat_end, grid, self.calibration.pitch_mm)
+        spot = ip.place_point(out.end_board, out.heat_end, grid, self.calibration.pitch_mm, mass=out.end_mass)
         target_mm, aligned = spot.target_mm, 0.0
         if self.config.align_place:
             centers = np.array([d.center_mm for d in detections], dtype=np.float64).reshape(-1, 2)

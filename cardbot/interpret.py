@@ -261,14 +261,18 @@ class PlaceChoice:
 
 
 def place_point(end_board: Sequence[float], heat_end: np.ndarray, grid, pitch_mm: tuple[float, float],
-                min_mass: float = MIN_PLACE_MASS) -> PlaceChoice:
-    """The model's end point in table mm; InterpretRefusal when the end map has no clear peak."""
+                min_mass: float = MIN_PLACE_MASS, mass: float | None = None) -> PlaceChoice:
+    """The model's end point in table mm; InterpretRefusal when the end map has no clear peak.
+
+    mass: how sure the model is of the point when it did not come from the end map (an anchor
+    end: model/anchor_end.py); otherwise the end map's share near the point."""
     from .geometry import board_to_table
 
     point = np.asarray(end_board, dtype=np.float64).reshape(1, 2)  # (1, 2)
     if not np.all(np.isfinite(point)):
         raise InterpretRefusal("the model gave no usable place (not a number); try rephrasing", kind="place_unsure")
-    mass = float(object_masses(heat_end, grid.centres_x_np(), grid.centres_y_np(), grid.cell, point)[0])
+    if mass is None:
+        mass = float(object_masses(heat_end, grid.centres_x_np(), grid.centres_y_np(), grid.cell, point)[0])
     if mass < min_mass:
         raise InterpretRefusal(f"I am not sure where to put it: the model's place is spread out ({mass:.0%} near "
                                "its best spot); say where more plainly, e.g. \"one space left of the 3\"",

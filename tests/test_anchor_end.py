@@ -94,6 +94,9 @@ def test_numpy_network_matches_torch_with_the_anchor_end(gate):
     np.testing.assert_allclose(got.end, ref.end[0].numpy(), atol=1e-5)
     if chosen is not None:
         np.testing.assert_allclose(got.end, chosen.numpy(), atol=1e-5)
+        assert got.end_mass == pytest.approx(float(ref.anchor.confidence[0]), abs=1e-5) and 0 < got.end_mass <= 1
+    else:
+        assert got.end_mass is None  # the heat map's end: its mass is read off the map
     np.testing.assert_allclose(got.start, ref.start[0].numpy(), atol=1e-5)
 
 

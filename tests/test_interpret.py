@@ -130,6 +130,12 @@ def test_place_point_maps_board_to_table_mm():
     assert spot.mass == pytest.approx(0.8)
     with pytest.raises(ip.InterpretRefusal, match="where to put it"):
         ip.place_point((0.0, 0.0), np.full((13, 13), 1 / 169), GRID, pitch)
+    # an anchor end brings its own probability: the end map is not asked
+    flat = np.full((13, 13), 1 / 169)
+    assert ip.place_point((0.0, 0.0), flat, GRID, pitch, mass=0.7).mass == pytest.approx(0.7)
+    with pytest.raises(ip.InterpretRefusal, match="where to put it") as info:
+        ip.place_point((1 / 6, -1 / 6), heat_at([((1 / 6, -1 / 6), 0.8)]), GRID, pitch, mass=0.01)
+    assert info.value.kind == "place_unsure"
 
 
 def test_stack_words():

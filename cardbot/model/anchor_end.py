@@ -40,6 +40,7 @@ class AnchorEndOutput(NamedTuple):
     valid: torch.Tensor  # (B, H*W + 1) bool: the choices that are a card (or the table)
     anchors: torch.Tensor  # (B, 2 slots, 2 xy) the weighted anchors
     step: torch.Tensor  # (B, 2) the weighted step
+    confidence: torch.Tensor  # (B,) probability of the likeliest choice: both anchors and both steps
 
 
 class AnchorEnd(nn.Module):
@@ -64,14 +65,15 @@ class AnchorEnd(nn.Module):
         valid = torch.cat([occupied.flatten(1), occupied.new_ones(b, 1)], -1)  # (B, HW + 1)
         where = torch.cat([positions.flatten(2), positions.new_zeros(b, 2, 1)], -1)  # (B, xy, HW + 1)
         step_logits = self.step(rel).view(b, 2, STEP_BINS)  # (B, xy, bins)
+        w, sw = torch.softmax(logits, -1), torch.softmax(step_logits, -1)
+        confidence = w.amax(-1).prod(-1) * sw.amax(-1).prod(-1)  # (B,)
         if hard:
             w = nn.functional.one_hot(logits.argmax(-1), logits.shape[-1]).to(feat.dtype)  # (B, 2, HW + 1)
             sw = nn.functional.one_hot(step_logits.argmax(-1), STEP_BINS).to(feat.dtype)  # (B, xy, bins)
-        else:
-            w, sw = torch.softmax(logits, -1), torch.softmax(step_logits, -1)
         anchors = torch.einsum("bsp,bcp->bsc", w, where)  # (B, 2 slots, xy)
         step = sw @ self.steps  # (B, 2)
-        return AnchorEndOutput(anchors.mean(1) + step, self.gate(rel)[:, 0], w, sw, where, valid, anchors, step)
+        return AnchorEndOutput(anchors.mean(1) + step, self.gate(rel)[:, 0], w, sw, where, valid, anchors, step,
+                               confidence)
 
 
 def cell_positions(centres: torch.Tensor, f: torch.Tensor, s: torch.Tensor, cell: float) -> tuple[torch.Tensor, torch.Tensor]:

@@ -10,8 +10,9 @@ STEP_BINS, STEP_UNIT = 19, 0.5  # as model/anchor_end.py
 
 
 def anchor_end(p: Mapping[str, np.ndarray], feat: np.ndarray, rel: np.ndarray, s: np.ndarray, f: np.ndarray,
-               centres: np.ndarray, cell: float) -> tuple[np.ndarray, bool]:
-    """(end (2,) board, whether the gate chooses it over the heat map's end).
+               centres: np.ndarray, cell: float) -> tuple[np.ndarray, bool, float]:
+    """(end (2,) board, whether the gate chooses it over the heat map's end, the probability of
+    the choice: both anchors and both steps).
 
     feat (C, H, W) the last feature map, rel (R,) the relation heads, S (1, H, W), F (2, H, W),
     centres (2, H, W) the cell centres."""
@@ -26,4 +27,11 @@ def anchor_end(p: Mapping[str, np.ndarray], feat: np.ndarray, rel: np.ndarray, s
     step_logits = (p["anchor_end.step.weight"] @ rel + p["anchor_end.step.bias"]).reshape(2, STEP_BINS)
     end = anchors.mean(1) + steps[step_logits.argmax(1)]  # (2,)
     gate = float(p["anchor_end.gate.weight"][0] @ rel + p["anchor_end.gate.bias"][0])
-    return end.astype(np.float32), gate > 0
+    confidence = float(np.prod(_max_prob(logits)) * np.prod(_max_prob(step_logits)))
+    return end.astype(np.float32), gate > 0, confidence
+
+
+def _max_prob(logits: np.ndarray) -> np.ndarray:
+    """Per row, the softmax probability of the largest logit."""
+    z = logits - logits.max(1, keepdims=True)
+    return 1.0 / np.exp(z).sum(1)

@@ -27,6 +27,7 @@ class NpOutput(NamedTuple):
     attention: np.ndarray  # (heads, T)
     heat_start: np.ndarray  # (H, W)
     heat_end: np.ndarray  # (H, W)
+    end_mass: float | None = None  # end_anchor: the probability of the anchor end, when it is the one used
 
 
 # ---------------------------------------------------------------- layers (channels first, batch 1)
@@ -131,10 +132,18 @@ class NpLangUNet:
         u1 = np.tensordot(sel1, x, axes=(0, 0))[None]  # (1, H, W)
         u2 = np.tensordot(sel2, x, axes=(0, 0))[None]
         local = [u1, u2, s] + ([f] if c["offset_channels"] else [])
-        rel = (heads if c.get("relation_source", "embeddings") == "embeddings" else context)[2:].reshape(-1)
-        if c.get("gated_anchor", 0):
-            g = p["gate.weight"] @ rel + p["gate.bias"]  # (K,)
-            local.append(u2 * g[:, None, None])
+        second = c.get("second_anchor", False)  # head 3 picks a second anchor (see model/config.py)
+        rel = (heads if c.get("relation_source", "embeddings") == "embeddings" else context)[3 if second else 2:].reshape(-1)
+        k = c.get("gated_anchor", 0)
+        g = p["gate.weight"] @ rel + p["gate.bias"] if k else None  # (K,) or (2K,)
+        if g is not None:
+            local.append(u2 * g[:k, None, None])
+        if second:
+            sel3 = p["select_anchor2.weight"] @ heads[2] + p["select_anchor2.bias"]
+            u3 = np.tensordot(sel3, x, axes=(0, 0))[None]  # (1, H, W)
+            local.append(u3)
+            if g is not None:
+                local.append(u3 * g[k:, None, None])
         hh, ww = x.shape[1:]
         v = np.concatenate(local + [np.broadcast_to(rel[:, None, None], (rel.size, hh, ww))], 0)
         pad = c["kernel"] // 2
@@ -185,11 +194,11 @@ class NpLangUNet:
             peak = prob.argmax(-1)
             points = np.stack([coords[k, :, peak[k]] for k in range(2)])
         heat = prob.reshape(2, *x.shape[1:])
-        end = points[1]
+        end, mass = points[1], None
         if self.c.get("end_anchor"):  # one model (checked by the torch side's ensemble)
-            point, chosen = anchor_end(self.states[0], feat, rel, s, f, self.centres, self.c["grid_cell"])
-            end = point if chosen else end
-        return NpOutput(points[0], end, attn, heat[0], heat[1])
+            point, chosen, confidence = anchor_end(self.states[0], feat, rel, s, f, self.centres, self.c["grid_cell"])
+            end, mass = (point, confidence) if chosen else (end, None)
+        return NpOutput(points[0], end, attn, heat[0], heat[1], mass)
 
 
 def _conv1d(x: np.ndarray, w: np.ndarray, b: np.ndarray, pad: int) -> np.ndarray:

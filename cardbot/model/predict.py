@@ -25,6 +25,7 @@ class Prediction:
     attention: torch.Tensor  # (heads, T) per token, rows sum to 1
     heat_start: torch.Tensor  # (H, W) probabilities, row 0 = top of the board
     heat_end: torch.Tensor  # (H, W)
+    end_mass: float | None = None  # end_anchor models: the anchor end's probability when it was used
 
 
 @torch.no_grad()
@@ -36,5 +37,8 @@ def predict(loaded: LoadedModel, instruction: str, objects: Sequence[SceneObject
     model = loaded.model
     x, s, f = rasterise(model.config.grid(), scene_tensors([list(objects)], model.config.n_identities))
     out = model(tokens, mask, x, s, f)
+    mass = None
+    if out.anchor is not None and float(out.anchor.gate_logit[0]) > 0:
+        mass = float(out.anchor.confidence[0])
     return Prediction(tuple(out.start[0].tolist()), tuple(out.end[0].tolist()), tuple(words), tuple(unknown),
-                      out.attention[0], out.heat_start[0], out.heat_end[0])
+                      out.attention[0], out.heat_start[0], out.heat_end[0], mass)

@@ -37,6 +37,7 @@ class Prediction:
     attention: np.ndarray  # (heads, T), rows sum to 1
     heat_start: np.ndarray  # (H, W), row 0 = top of the board
     heat_end: np.ndarray  # (H, W)
+    end_mass: float | None = None  # end_anchor models: the anchor end's probability when it was used
 
 
 class NumpyModel:
@@ -94,11 +95,11 @@ def predict(loaded: LoadedModel, instruction: str, objects: Sequence[SceneObject
 
         p = predict_torch(loaded, instruction, objects)
         return Prediction(p.start_board, p.end_board, p.tokens, p.unknown, p.attention.numpy(),
-                          p.heat_start.numpy(), p.heat_end.numpy())
+                          p.heat_start.numpy(), p.heat_end.numpy(), p.end_mass)
     words = [t.text for t in tokenize(instruction)] or ["<unk>"]
     ids, unknown = loaded.vocab.encode(words)
     c = loaded.model.config
     x, s, f = rasterise_np(c.grid(), objects, c.n_identities)
     out = loaded.model.net(np.asarray(ids, dtype=np.int64), x, s, f)
     return Prediction((float(out.start[0]), float(out.start[1])), (float(out.end[0]), float(out.end[1])),
-                      tuple(words), tuple(unknown), out.attention, out.heat_start, out.heat_end)
+                      tuple(words), tuple(unknown), out.attention, out.heat_start, out.heat_end, out.end_mass)
