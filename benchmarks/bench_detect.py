@@ -3,6 +3,7 @@
     python benchmarks/bench_detect.py            # 500 scenes, seeds 700000.., all four layouts
     python benchmarks/bench_detect.py --quick    # 10 scenes (what the test runs)
     python benchmarks/bench_detect.py --cache /tmp/renders   # keep renders for reruns
+    python benchmarks/bench_detect.py --n 200 --seed-base 900000 --out /tmp/dev.md   # a development set
 
 Layouts: scatter, grid, touching (edges in contact) and overlap (cards lying slightly over
 others: all the cards on top of one cover at most 20 % of it), in turn by seed; these four are
@@ -10,8 +11,9 @@ the detector's targets. A fifth, "pile" (each card may cover up to 45 % of any o
 can be mostly hidden: what "overlap" meant before 2026-12-14), is reported as a separate stress
 row on its own scenes (seeds from 760000, --pile N of them), outside the targets.
 
-Scenes use seeds from 700000 (development used seeds below 2400): so their tables, textures,
-decks, lighting and cameras (random_camera, up to 30 deg tilt, 1280x720) were never looked at.
+Scenes use seeds from 700000 (development used seeds below 2400, and from 900000 with
+--seed-base since 2026-12-14): so their tables, textures, decks, lighting and cameras
+(random_camera, up to 30 deg tilt, 1280x720) were never looked at.
 The detector gets the camera's image->table homography, as a calibrated cardbot would.
 
 Scoring (each detection is matched to the nearest unmatched true card centre within 15 px):
@@ -216,10 +218,10 @@ def run(n: int, cache: Path | None, render_only: bool = False, layout: str | Non
     return res
 
 
-def write_report(res: dict, path: Path, command: str, pile: dict | None = None) -> None:
+def write_report(res: dict, path: Path, command: str, pile: dict | None = None, seed_base: int = SEED_BASE) -> None:
     lines = ["# Card detector on the virtual tabletop", "",
              f"Command: `{command}`", "",
-             f"{res['scenes']} scenes (seeds {SEED_BASE}..{SEED_BASE + res['scenes'] - 1}, layouts cycling "
+             f"{res['scenes']} scenes (seeds {seed_base}..{seed_base + res['scenes'] - 1}, layouts cycling "
              "scatter/grid/touching/overlap, random cameras up to 30 deg tilt, 1280x720), "
              "\"overlap\" meaning slight overlap (the cards on top of one cover at most 20 % of it; "
              "the old rule, up to 45 % per pair, is the \"pile\" stress row below when run with --pile), "
@@ -262,13 +264,15 @@ def main(argv=None) -> int:
     ap.add_argument("--render-only", action="store_true", help="only fill the cache")
     ap.add_argument("--out", type=Path, default=None, help="report path (default results/detect.md)")
     ap.add_argument("--pile", type=int, default=0, help="also score this many pile scenes (stress row)")
+    ap.add_argument("--seed-base", type=int, default=SEED_BASE,
+                    help=f"first scene seed (default {SEED_BASE}, the benchmark's own scenes; develop on others)")
     args = ap.parse_args(argv)
     n = 10 if args.quick else args.n
     import tempfile
 
     with tempfile.TemporaryDirectory(prefix="bench-detect-") as tmp:
         cache = args.cache or Path(tmp)  # renders always go through the guarded child processes
-        res = run(n, cache, args.render_only)
+        res = run(n, cache, args.render_only, seed_base=args.seed_base)
         pile = run(args.pile, cache, args.render_only, "pile", PILE_SEED_BASE) if args.pile else None
     if args.render_only:
         return 0
@@ -278,7 +282,8 @@ def main(argv=None) -> int:
         print(f"pile {k}: {v}")
     out = args.out or (None if args.quick else ROOT / "benchmarks" / "results" / "detect.md")
     if out is not None:
-        write_report(res, out, "python benchmarks/bench_detect.py " + " ".join(argv if argv is not None else sys.argv[1:]), pile)
+        write_report(res, out, "python benchmarks/bench_detect.py " + " ".join(argv if argv is not None else sys.argv[1:]), pile,
+                     args.seed_base)
         print(f"wrote {out}")
     return 0
 

@@ -21,9 +21,12 @@ from ..errors import BadInput, CardbotError
 from .errors import check_bgr_image
 from .identify import CORNERS, Identifier, corner_crops, load_identifier, pool_reading
 from .localise import CardQuad, find_card_quads
+from .quad_fit import points_in_polygon
 
 CARD_SIZE_MM = (63.0, 88.0)
 SURE = 0.97  # a first corner read at least this confidently needs no second corner
+# corner i's neighbours round a quad (indexing: np.roll's call costs more than the work here)
+_IDX, _NEXT, _PREV, _OPPOSITE = np.arange(4), np.array([1, 2, 3, 0]), np.array([3, 0, 1, 2]), np.array([2, 3, 0, 1])
 
 
 @dataclass(frozen=True, eq=False)
@@ -104,12 +107,12 @@ def upright_corners(quad: np.ndarray, h_img_to_table: np.ndarray | None) -> np.n
     """
     q = np.asarray(quad, np.float64)
     pts = _apply(h_img_to_table, q) if h_img_to_table is not None else q
-    sides = np.linalg.norm(pts - np.roll(pts, -1, axis=0), axis=1)  # side i: corner i -> i+1
+    sides = np.linalg.norm(pts - pts[_NEXT], axis=1)  # side i: corner i -> i+1
     start = 0 if sides[0] + sides[2] <= sides[1] + sides[3] else 1  # side start..start+1 is short
-    q = np.roll(q, -start, axis=0)  # sides 0 and 2 are now the short ones
+    q = q[(_IDX + start) % 4]  # sides 0 and 2 are now the short ones
     top_mid, bottom_mid = (q[0] + q[1]) / 2, (q[2] + q[3]) / 2
     if top_mid[1] > bottom_mid[1] + 1e-9 or (abs(top_mid[1] - bottom_mid[1]) <= 1e-9 and top_mid[0] > bottom_mid[0]):
-        q = np.roll(q, 2, axis=0)
+        q = q[_OPPOSITE]
     return q
 
 
@@ -129,19 +132,47 @@ def card_angle_deg(corners: np.ndarray, h_img_to_table: np.ndarray | None) -> fl
     return angle
 
 
-def _occluded(quads: list[CardQuad]) -> list[bool]:
-    """A card is occluded when part of its outline is hidden, or a fuller card overlaps it."""
-    out = []
-    for i, q in enumerate(quads):
-        hidden = q.fill < 0.93
-        for j, o in enumerate(quads):
-            if i == j or o.fill <= q.fill:
-                continue
-            inter, _ = cv2.intersectConvexConvex(q.corners_px.astype(np.float32), o.corners_px.astype(np.float32))
-            if inter > 0.02 * cv2.contourArea(q.corners_px.astype(np.float32)):
-                hidden = True
-        out.append(hidden)
-    return out
+def _overlapping(quads: list[CardQuad]) -> list[list[int]]:
+    """For each card, the other cards whose outlines overlap it by more than 2 % of its area
+    (either may be on top)."""
+    polys = [q.corners_px.astype(np.float32) for q in quads]
+    areas = [cv2.contourArea(p) for p in polys]
+    return [[j for j in range(len(quads)) if j != i
+             and cv2.intersectConvexConvex(polys[i], polys[j])[0] > 0.02 * areas[i]] for i in range(len(quads))]
+
+
+def _occluded(quads: list[CardQuad], touching: list[list[int]]) -> list[bool]:
+    """A card is occluded when part of its outline is hidden, or a fuller card overlaps it
+    (touching: _overlapping(quads))."""
+    return [q.fill < 0.93 or any(quads[j].fill > q.fill for j in near) for q, near in zip(quads, touching)]
+
+
+# where a corner index lies on the upright card (card mm from that corner: x across, y down),
+# sampled to tell whether a card lying on top hides it
+_INDEX_U, _INDEX_V = (g.ravel() for g in np.meshgrid(np.linspace(2.0, 12.0, 3), np.linspace(2.0, 26.0, 5)))
+HIDDEN_SHARE = 0.2  # an index with this share of its area under another card is not read
+
+
+def _visible_corners(upright: np.ndarray, covers: list[np.ndarray], size_mm: tuple[float, float]) -> tuple:
+    """The corners (names of CORNERS) whose index no card in covers (their (4, 2) outlines)
+    lies over; all of them when every one is covered (then the reading decides)."""
+    if not covers:
+        return CORNERS
+    w, h = size_mm
+    mm_of = {"tl": (_INDEX_U, _INDEX_V), "br": (w - _INDEX_U, h - _INDEX_V),
+             "tr": (w - _INDEX_U, _INDEX_V), "bl": (_INDEX_U, h - _INDEX_V)}
+    src = np.array([[0, 0], [w, 0], [w, h], [0, h]], np.float32)
+    card_to_px = cv2.getPerspectiveTransform(src, np.asarray(upright, np.float32))
+    keep = []
+    for name in CORNERS:
+        u, v = mm_of[name]
+        pts = cv2.perspectiveTransform(np.stack([u, v], 1).reshape(1, -1, 2).astype(np.float64), card_to_px)[0]
+        hidden = np.zeros(len(pts), bool)
+        for c in covers:
+            hidden |= points_in_polygon(pts, c)
+        if hidden.mean() < HIDDEN_SHARE:
+            keep.append(name)
+    return tuple(keep) if keep else CORNERS
 
 
 def detect(image_bgr: np.ndarray, image_to_table=None, *,
@@ -158,16 +189,27 @@ def detect(image_bgr: np.ndarray, image_to_table=None, *,
     to_mm = image_to_table if callable(image_to_table) else None
     ident = identifier if identifier is not None else load_identifier()
     quads = find_card_quads(image, h_img_to_table, card_size_mm)
-    occluded = _occluded(quads)
+    touching = _overlapping(quads)
+    occluded = _occluded(quads, touching)
     uprights = [upright_corners(q.corners_px, h_img_to_table) for q in quads]
 
     # the top-left index first (all four corners when part of the card is hidden); the
     # opposite corner only where that first reading is not already sure (saves half the
-    # network's work on a clear table)
-    which = [CORNERS if occ else CORNERS[:1] for occ in occluded]
+    # network's work on a clear table). On a hidden card, no index that another card's outline
+    # covers: it is hidden, or shows that card's own index (which lies on top is not always known)
+    which = [_visible_corners(uprights[i], [quads[j].corners_px for j in touching[i]], card_size_mm) if occ
+             else CORNERS[:1] for i, occ in enumerate(occluded)]
     crops = [corner_crops(image, c, card_size_mm, w) for c, w in zip(uprights, which)]
     readings = _read(ident, crops, min_confidence)
-    unsure = [i for i, r in enumerate(readings) if len(which[i]) == 1 and r.confidence < SURE]
+    # the outlines that seemed to cover an index may be rough guesses: where the rest read
+    # nothing, read every corner after all
+    blind = [i for i, r in enumerate(readings) if r.card == UNKNOWN and which[i] != CORNERS and occluded[i]]
+    if blind:
+        again = _read(ident, [corner_crops(image, uprights[i], card_size_mm, CORNERS) for i in blind], min_confidence)
+        for i, r in zip(blind, again):
+            if r.card != UNKNOWN:
+                readings[i], which[i] = r, CORNERS
+    unsure = [i for i, r in enumerate(readings) if not occluded[i] and r.confidence < SURE]
     if unsure:
         more = [corner_crops(image, uprights[i], card_size_mm, CORNERS[1:2]) for i in unsure]
         for i, extra in zip(unsure, more):
@@ -180,7 +222,7 @@ def detect(image_bgr: np.ndarray, image_to_table=None, *,
     # wrong: where no index was seen, read the card turned by 90 degrees too
     retry = [i for i, r in enumerate(readings) if r.index_seen < 0.5]
     if retry:
-        turned = {i: np.roll(uprights[i], 1, axis=0) for i in retry}
+        turned = {i: uprights[i][_PREV] for i in retry}
         again = _read(ident, [corner_crops(image, turned[i], card_size_mm, which[i]) for i in retry],
                       min_confidence)
         for i, r in zip(retry, again):
@@ -220,7 +262,7 @@ def upright_corners_turned(corners: np.ndarray) -> np.ndarray:
     """Corners read with the long side across: keep TL..BL as read, top nearer the image top."""
     q = np.asarray(corners, np.float64)
     top_mid, bottom_mid = (q[0] + q[1]) / 2, (q[2] + q[3]) / 2
-    return np.roll(q, 2, axis=0) if top_mid[1] > bottom_mid[1] else q
+    return q[_OPPOSITE] if top_mid[1] > bottom_mid[1] else q
 
 
 def _read(ident: Identifier, crops: list[np.ndarray], min_confidence: float) -> list:
@@ -229,6 +271,20 @@ def _read(ident: Identifier, crops: list[np.ndarray], min_confidence: float) -> 
     rank_p, suit_p = ident.probabilities(np.concatenate(crops))
     out, k = [], 0
     for c in crops:
-        out.append(pool_reading(rank_p[k:k + len(c)], suit_p[k:k + len(c)], min_confidence))
+        out.append(_pool(rank_p[k:k + len(c)], suit_p[k:k + len(c)], min_confidence))
         k += len(c)
     return out
+
+
+def _pool(rank_p: np.ndarray, suit_p: np.ndarray, min_confidence: float):
+    """One card's reading from its corners (K, 14), (K, 5): pooled, or, where the corners
+    disagree, the one corner that reads sure when no other sure corner says otherwise (a
+    corner may show a neighbour's index lying over it, or a shadow, and spoil the pool)."""
+    pooled = pool_reading(rank_p, suit_p, min_confidence)
+    if pooled.card != UNKNOWN or len(rank_p) < 2:
+        return pooled
+    singles = [pool_reading(rank_p[i:i + 1], suit_p[i:i + 1], min_confidence) for i in range(len(rank_p))]
+    sure = [r for r in singles if r.confidence >= SURE]
+    if sure and all(r.card == sure[0].card for r in sure):
+        return max(sure, key=lambda r: r.confidence)
+    return pooled

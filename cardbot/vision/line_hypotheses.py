@@ -50,8 +50,7 @@ def line_proposals(gray_work: np.ndarray, filled_face: np.ndarray, scale: float,
         return []  # (the early returns below too: nothing to propose)
     blur = cv2.GaussianBlur(gray_work, (3, 3), 0)
     edges = cv2.Canny(blur, 10, 30, L2gradient=True)
-    near = cv2.dilate(left, np.ones((9, 9), np.uint8))
-    edges &= near
+    edges &= cv2.dilate(left, np.ones((9, 9), np.uint8))
     min_len = max(10, int(0.45 * np.sqrt(card_px / (hmm / wmm))))  # about half a short side
     segs = cv2.HoughLinesP(edges, 1, np.pi / 180, threshold=max(10, min_len // 2), minLineLength=min_len, maxLineGap=4)
     if segs is None:
@@ -135,7 +134,7 @@ def _side_response(quads_w: np.ndarray, gx: np.ndarray, gy: np.ndarray) -> np.nd
     p = len(quads_w)
     centre = quads_w.mean(1, keepdims=True)  # (P, 1, 2)
     a = quads_w
-    b = np.roll(quads_w, -1, axis=1)  # (P, 4, 2) side i: corner i -> i+1
+    b = quads_w[:, [1, 2, 3, 0]]  # (P, 4, 2) side i: corner i -> i+1
     d = b - a
     ln = np.linalg.norm(d, axis=2, keepdims=True) + 1e-9
     nrm = np.stack([-d[..., 1], d[..., 0]], -1) / ln  # (P, 4, 2)

@@ -1,29 +1,12 @@
-"""Quad geometry for the localiser: homogeneous lines, the hull's best quad, and snapping a
-quad's sides onto sub-pixel image edges."""
+"""Quad geometry for the localiser: the hull's best quad, point-in-polygon tests, and snapping
+a quad's sides onto sub-pixel image edges."""
 
 from __future__ import annotations
 
 import itertools
-import math
 
 import cv2
 import numpy as np
-
-def _cross(a, b) -> tuple:
-    """Cross product of two 3-vectors (plain floats: np.cross is slow for single vectors)."""
-    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
-
-
-def _line_through(p, q) -> tuple:
-    """Homogeneous line (a, b, c) through two points."""
-    return _cross((float(p[0]), float(p[1]), 1.0), (float(q[0]), float(q[1]), 1.0))
-
-
-def _intersect(l1, l2) -> np.ndarray | None:
-    x = _cross(l1, l2)
-    if abs(x[2]) < 1e-9:
-        return None
-    return np.array([x[0] / x[2], x[1] / x[2]])
 
 
 def poly_area(pts: np.ndarray) -> float:
@@ -45,36 +28,69 @@ def quad_from_hull(hull: np.ndarray) -> np.ndarray | None:
         if len(poly) < 4 or len(poly) > 8:
             return None
     n = len(poly)
-    lines = [_line_through(poly[i], poly[(i + 1) % n]) for i in range(n)]
     hull_pts = hull.reshape(-1, 2).astype(np.float64)
     hull_area = poly_area(hull_pts)
     centre = hull_pts.mean(axis=0)
-    # every line as a unit normal pointing into the hull: signed distance >= 0 inside
-    unit = []
-    for a, b, c in lines:
-        norm = math.hypot(a, b) or 1.0
-        sign = 1.0 if a * centre[0] + b * centre[1] + c >= 0 else -1.0
-        unit.append(np.array([a, b, c]) * (sign / norm))
-    dists = np.array([hull_pts @ u[:2] + u[2] for u in unit])  # (n, P) hull points vs lines
+    # every side of the polygon as a line (a, b, c) with a unit normal pointing into the hull
+    # (indexing, not np.roll or np.stack: at this size their call overhead is most of the cost)
+    q = poly[_NEXT[n]]
+    lines = np.empty((n, 3))
+    lines[:, 0] = poly[:, 1] - q[:, 1]
+    lines[:, 1] = q[:, 0] - poly[:, 0]
+    lines[:, 2] = poly[:, 0] * q[:, 1] - poly[:, 1] * q[:, 0]
+    lines /= np.maximum(np.hypot(lines[:, 0], lines[:, 1]), 1e-12)[:, None]
+    lines *= np.where(lines[:, :2] @ centre + lines[:, 2] >= 0, 1.0, -1.0)[:, None]
+    dists = lines[:, :2] @ hull_pts.T + lines[:, 2:3]  # (n, P) signed distance of hull points
     tol = 0.025 * perim  # hull points may bulge past the approximated polygon by its epsilon
-    ok_line = dists.min(axis=1) > -tol  # a side must have the whole hull on its inner side
-    best, best_area = None, np.inf
-    for combo in itertools.combinations([i for i in range(n) if ok_line[i]], 4):
-        corners = []
-        for a, b in zip(combo, combo[1:] + combo[:1]):
-            p = _intersect(lines[a], lines[b])
-            if p is None:
-                break
-            corners.append(p)
-        if len(corners) != 4:
-            continue
-        quad = np.array(corners)
-        if not cv2.isContourConvex(quad.astype(np.float32)):
-            continue
-        area = poly_area(quad)
-        if area < best_area and area <= 3.0 * hull_area:
-            best, best_area = quad, area
-    return best
+    ok_line = np.flatnonzero(dists.min(axis=1) > -tol)  # a side must have the whole hull on its inner side
+    if len(ok_line) < 4:
+        return None
+    combos = ok_line[_COMBOS[len(ok_line)]]  # (C, 4) sides in polygon order
+    nxt = combos[:, _NEXT[4]]
+    # where every pair of lines meets (homogeneous u, v, w), looked up per combination
+    a0, a1, a2 = lines[:, 0:1], lines[:, 1:2], lines[:, 2:3]  # (n, 1) each
+    b0, b1, b2 = lines[:, 0], lines[:, 1], lines[:, 2]  # (n,) each
+    w = (a0 * b1 - a1 * b0)[combos, nxt]  # (C, 4) corner k: sides k and k+1
+    finite = (np.abs(w) >= 1e-9).all(1)  # (C,)
+    w = np.where(np.abs(w) >= 1e-9, w, 1.0)
+    cu = (a1 * b2 - a2 * b1)[combos, nxt] / w  # (C, 4)
+    cv = (a2 * b0 - a0 * b2)[combos, nxt] / w
+    cu1, cv1 = cu[:, _NEXT[4]], cv[:, _NEXT[4]]  # the next corner
+    eu, ev = cu1 - cu, cv1 - cv  # (C, 4) edge k: corner k -> k+1
+    turn = eu * ev[:, _NEXT[4]] - ev * eu[:, _NEXT[4]]  # (C, 4)
+    convex = (turn > 0).all(1) | (turn < 0).all(1)
+    area = 0.5 * np.abs((cu * cv1 - cu1 * cv).sum(1))  # (C,) shoelace
+    good = finite & convex & (area <= 3.0 * hull_area)
+    if not good.any():
+        return None
+    best = np.flatnonzero(good)[np.argmin(area[good])]
+    return np.column_stack([cu[best], cv[best]])
+
+
+_NEXT = {k: np.r_[1:k, 0] for k in range(3, 9)}  # index of the next vertex round a k-gon
+_COMBOS = {k: np.array(list(itertools.combinations(range(k), 4)), np.intp).reshape(-1, 4) for k in range(4, 9)}
+
+
+def points_in_polygon(pts: np.ndarray, poly: np.ndarray) -> np.ndarray:
+    """(P,) bool: which points (P, 2) lie inside or on the border of a simple polygon (N, 2).
+
+    The even-odd crossing rule for all points and edges at once (cv2.pointPolygonTest takes
+    one point per call, which costs more than the test itself for a few dozen points)."""
+    p = np.asarray(pts, np.float64)[:, None, :]  # (P, 1, 2)
+    a = np.asarray(poly, np.float64).reshape(-1, 2)  # (N, 2) edge k runs from a[k] to b[k]
+    b = np.concatenate([a[1:], a[:1]])
+    d = b - a  # (N, 2)
+    rel = p - a  # (P, N, 2)
+    cross = d[:, 0] * rel[..., 1] - d[:, 1] * rel[..., 0]  # (P, N)
+    # on an edge: collinear with it and between its ends
+    dot = (rel * d).sum(-1)
+    len2 = (d * d).sum(1)  # (N,) a repeated vertex gives an edge of length 0: no edge
+    on_edge = (np.abs(cross) <= 1e-9 * (np.abs(d).sum(1) + 1.0)) & (dot >= 0) & (dot <= len2) & (len2 > 0)
+    # the horizontal ray to the right of each point crosses edge k when the edge straddles v
+    straddle = (a[:, 1] > p[..., 1]) != (b[:, 1] > p[..., 1])  # (P, N)
+    upward = d[:, 1] > 0
+    crosses = straddle & ((cross > 0) == upward)
+    return (np.count_nonzero(crosses, axis=1) % 2 == 1) | on_edge.any(1)
 
 
 def order_clockwise(quad: np.ndarray) -> np.ndarray:
@@ -116,15 +132,31 @@ def refine_quads(gray: np.ndarray, quads: np.ndarray, search_px: np.ndarray, out
     nq = len(quads)
     if nq == 0:
         return quads, np.zeros(0), np.zeros((0, 4), bool)
+    search = np.asarray(search_px, np.float64)
+    outward = np.asarray(outward_px, np.float64)
+    k = np.floor(2 * search / 0.5 + 1e-6).astype(int) + 1  # (Q,) profile samples each needs
+    if (k == k[0]).all():
+        return _refine_batch(gray, quads, search, outward, skip)
+    # a batch samples every profile as long as its longest search: group the quads by length
+    corners, support, locked = np.empty_like(quads), np.empty(nq), np.empty((nq, 4), bool)
+    for kk in np.unique(k):
+        g = np.flatnonzero(k == kk)
+        corners[g], support[g], locked[g] = _refine_batch(gray, quads[g], search[g], outward[g], skip[g])
+    return corners, support, locked
+
+
+def _refine_batch(gray: np.ndarray, quads: np.ndarray, search: np.ndarray, outward_px: np.ndarray,
+                  skip: np.ndarray) -> tuple:
+    """refine_quads for one batch, every profile sampled to the batch's longest search."""
+    nq = len(quads)
     p0 = quads  # (Q, 4, 2) side i runs from corner i to corner i+1
-    p1 = np.roll(quads, -1, axis=1)
+    p1 = quads[:, _NEXT[4]]
     length = np.linalg.norm(p1 - p0, axis=2)  # (Q, 4)
     d = (p1 - p0) / np.maximum(length, 1e-9)[..., None]
     n = np.stack([-d[..., 1], d[..., 0]], axis=2)  # (Q, 4, 2) inward normals (clockwise, v down)
     # the middle half of each side: the corner indices (glyphs near the edge) stay out of it
     t = _SIDE_T  # (m,)
     m = len(t)
-    search = np.asarray(search_px, np.float64)
     k = int(np.floor(2 * search.max() / 0.5 + 1e-6)) + 1
     s = np.arange(k) * 0.5 - search[:, None]  # (Q, k) offsets along the normal, 0.5 px apart
     valid = s <= search[:, None] + 1e-6  # (Q, k) shorter searches use fewer samples
@@ -158,8 +190,8 @@ def refine_quads(gray: np.ndarray, quads: np.ndarray, search_px: np.ndarray, out
     a_pt = np.where(locked[..., None], p0 + line_off[..., 0:1] * n, p0 + out_n)
     b_pt = np.where(locked[..., None], p1 + line_off[..., 1:2] * n, p1 + out_n)
     ones = np.ones(a_pt.shape[:2] + (1,))
-    lines = np.cross(np.concatenate([a_pt, ones], 2), np.concatenate([b_pt, ones], 2))  # (Q, 4, 3)
-    x = np.cross(np.roll(lines, 1, axis=1), lines)  # (Q, 4, 3) corner i: sides i-1 and i
+    lines = _cross3(np.concatenate([a_pt, ones], 2), np.concatenate([b_pt, ones], 2))  # (Q, 4, 3)
+    x = _cross3(lines[:, _PREV4], lines)  # (Q, 4, 3) corner i: sides i-1 and i
     good = np.abs(x[..., 2]) >= 1e-9
     corners = np.where(good[..., None], x[..., :2] / np.where(good, x[..., 2], 1.0)[..., None], quads)
     moved = np.linalg.norm(corners - quads, axis=2).max(1) > 3 * search + 2  # (Q,) a runaway fit
@@ -169,6 +201,16 @@ def refine_quads(gray: np.ndarray, quads: np.ndarray, search_px: np.ndarray, out
 
 
 _SIDE_T = np.linspace(0.25, 0.75, SIDE_SAMPLES)
+_PREV4 = np.array([3, 0, 1, 2])
+
+
+def _cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Cross products along the last axis (..., 3) (np.cross costs more in its checks here)."""
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[..., 0] = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]
+    out[..., 1] = a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2]
+    out[..., 2] = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+    return out
 
 
 def _robust_offsets(t: np.ndarray, offset: np.ndarray, ok: np.ndarray) -> tuple:
@@ -202,6 +244,6 @@ def touches_border(quad: np.ndarray, w: int, h: int, margin: float) -> bool:
 
 
 def side_ratio(quad: np.ndarray) -> float:
-    sides = np.linalg.norm(quad - np.roll(quad, -1, axis=0), axis=1)
+    sides = np.linalg.norm(quad - quad[_NEXT[4]], axis=1)
     a, b = (sides[0] + sides[2]) / 2, (sides[1] + sides[3]) / 2
     return float(min(a, b) / max(a, b, 1e-9))

@@ -13,6 +13,7 @@ import numpy as np
 
 CHROMA_WEIGHT = 1.2  # how much colourfulness (max - min channel) counts against whiteness
 MAX_CAST = 30.0  # the most colour cast (max - min channel) that a light gives a white card
+MAX_HOLE_FRAC = 0.25  # a hole in the face mask larger than this share of the frame is table, not a card's picture
 
 
 def light_chroma(bgr: np.ndarray) -> np.ndarray:
@@ -32,14 +33,14 @@ def white_cast(lab: np.ndarray) -> float:
     return min(cast, MAX_CAST)  # a frame whose brightest parts are coloured has no white to read
 
 
-def _face_mask(lab: np.ndarray) -> tuple:
+def _face_mask(lab: np.ndarray, cast: float) -> tuple:
     """(mask, strict mask or None), (h, w) uint8 0/255: pixels bright and grey enough to be a
     card face. The strict mask (plain Otsu) is there when it differs much from the mask: on a
     pale table it keeps the whiter cards and drops the table."""
     l_chan = lab[:, :, 0].astype(np.float32)
     chroma = lab[:, :, 1].astype(np.float32)
-    # Remove the global colour cast (warm light makes white cards yellowish) before the grey test.
-    cast = white_cast(lab)
+    # Remove the global colour cast (cast: white_cast(lab); warm light makes white cards
+    # yellowish) before the grey test.
     score = np.clip(l_chan - CHROMA_WEIGHT * np.maximum(chroma - cast, 0), 0, 255).astype(np.uint8)  # (h, w)
     otsu, _ = cv2.threshold(score, 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
     high = float(np.percentile(l_chan[::4, ::4], 99))
@@ -56,54 +57,61 @@ def _face_mask(lab: np.ndarray) -> tuple:
     return ((score > thr_map) * 255).astype(np.uint8), strict
 
 
-def fill_holes(mask: np.ndarray, min_thickness: float = 1.5) -> np.ndarray:
+def fill_holes(mask: np.ndarray, min_thickness: float = 1.5, max_area: float | None = None) -> np.ndarray:
     """Fill enclosed dark holes (pips, court pictures) thicker than min_thickness px on average
-    (the shadow line or gap between two touching cards is thin and may bend round a corner)."""
+    (the shadow line or gap between two touching cards is thin and may bend round a corner),
+    and no larger than max_area px (a dark table ringed by pale surroundings is no card's hole)."""
     contours, hier = cv2.findContours(mask, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
     filled = mask.copy()
     if hier is None:
         return filled
     holes = [c for c, hh in zip(contours, hier[0]) if hh[3] >= 0]
-    keep = [c for c in holes if cv2.contourArea(c) > min_thickness * cv2.arcLength(c, True)]  # 2A/P > 2t
+    top = np.inf if max_area is None else max_area
+    if min_thickness > 0:
+        keep = [c for c in holes if top >= cv2.contourArea(c) > min_thickness * cv2.arcLength(c, True)]  # 2A/P > 2t
+    else:  # every hole with an inside (the same test without the perimeter)
+        keep = [c for c in holes if top >= cv2.contourArea(c) > 0]
     cv2.drawContours(filled, keep, -1, 255, thickness=cv2.FILLED)
     return filled
 
 
-def region_masks(lab: np.ndarray) -> tuple:
+def region_masks(lab: np.ndarray, cast: float | None = None) -> tuple:
     """(face mask, face mask with its holes filled, [masks of candidate card regions]), (h, w)
     uint8: the face mask cut along all edges, and the face mask with holes filled cut along
     edges that are not those of the holes (and the latter again for the strict face mask,
-    when there is one).
+    when there is one). cast: white_cast(lab), when the caller has it already.
 
     Low Canny thresholds so that a white card's border on a white table shows. The first mask
     is right for white tables; the second for court cards, whose thin white frame the first
     breaks into pieces (glyph edges near the border cut it), but it can leak on white tables
     where a glyph touches a border shadow. Quads from both are pooled and deduplicated.
     """
-    face, strict = _face_mask(lab)
+    face, strict = _face_mask(lab, white_cast(lab) if cast is None else cast)
+    biggest = MAX_HOLE_FRAC * face.shape[0] * face.shape[1]
     edges = cv2.Canny(cv2.GaussianBlur(lab[:, :, 0], (3, 3), 0), 12, 36, L2gradient=True)
     kernel = np.ones((3, 3), np.uint8)
-    filled = fill_holes(face, 0.0)
+    filled = fill_holes(face, 0.0, biggest)
     holes = cv2.dilate(filled & ~face, kernel)
     outer_edges = edges & ~holes  # card borders and seams, not pips or court pictures
     # one Hough pass per frame: the seam segments serve every mask below
     seams = _seam_segments(outer_edges & cv2.erode(filled, kernel), edges.shape)
-    out = _cut_masks(face, filled, edges | seams, outer_edges | seams)
+    out = _cut_masks(face, filled, edges | seams, outer_edges | seams, biggest)
     if strict is not None:
-        strict_filled = fill_holes(strict, 0.0)
+        strict_filled = fill_holes(strict, 0.0, biggest)
         strict_holes = cv2.dilate(strict_filled & ~strict, kernel)
-        out += _cut_masks(strict, strict_filled, edges | seams, (edges & ~strict_holes) | seams)[1:]
+        out += _cut_masks(strict, strict_filled, edges | seams, (edges & ~strict_holes) | seams, biggest)[1:]
     return face, filled, out
 
 
-def _cut_masks(face: np.ndarray, filled: np.ndarray, cuts: np.ndarray, outer_cuts: np.ndarray) -> list:
+def _cut_masks(face: np.ndarray, filled: np.ndarray, cuts: np.ndarray, outer_cuts: np.ndarray,
+               max_hole: float) -> list:
     kernel = np.ones((3, 3), np.uint8)
     plain = face & ~cv2.dilate(cuts, kernel)
     # court cards: every hole filled (glyphs too), cut along the edges away from the holes,
     # and small breaks closed, so the frame line and the glyphs near the border cannot cut the
     # thin white margin apart (touching cards this merges are split again by size or shape)
     court = filled & ~cv2.dilate(outer_cuts, kernel)
-    court = fill_holes(cv2.morphologyEx(court, cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8)), 0.0)
+    court = fill_holes(cv2.morphologyEx(court, cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8)), 0.0, max_hole)
     return [cv2.morphologyEx(m, cv2.MORPH_OPEN, kernel) for m in (plain, court)]
 
 

@@ -13,13 +13,17 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from .quad_fit import points_in_polygon
+
 SIZE_TOL = 0.14  # a whole card's sides are within this fraction of the nominal size
+TOO_SMALL = 0.2  # a region smaller than this share of a card on the table holds no card
 
 
 @dataclass(frozen=True)
 class SizedRegion:
     kind: str  # "card", "grid", "partial", "reject"
     quads_px: tuple  # coarse quads (4, 2) in image px, one per card
+    area_cards: float  # the region's area on the table, in card areas
     partial: bool = False  # True when a quad was extended past what is visible
 
 
@@ -44,8 +48,8 @@ def classify_region(contour_px: np.ndarray, h_img_to_table: np.ndarray, size_mm:
     pts = to_table(h_img_to_table, contour_px.reshape(-1, 2))
     area = abs(cv2.contourArea(pts.astype(np.float32)))
     card_area = w_mm * h_mm
-    if area < 0.2 * card_area:
-        return SizedRegion("reject", ())
+    if area < TOO_SMALL * card_area:
+        return SizedRegion("reject", (), area_cards=area / card_area)
     (cx, cy), (ru, rv), theta = cv2.minAreaRect(pts.astype(np.float32))
     t = np.deg2rad(theta)
     axis_u, axis_v = np.array([np.cos(t), np.sin(t)]), np.array([-np.sin(t), np.cos(t)])
@@ -60,17 +64,17 @@ def classify_region(contour_px: np.ndarray, h_img_to_table: np.ndarray, size_mm:
     err, nu, nv, cw, ch = best
     fu, fv = ru / (nu * cw), rv / (nv * ch)
     if nu == 1 and nv == 1 and abs(fu - 1) <= SIZE_TOL and abs(fv - 1) <= SIZE_TOL:
-        return SizedRegion("card", (to_image(h_inv, rect_corners((cx, cy), axis_u, axis_v, ru / 2, rv / 2)),))
+        return SizedRegion("card", (to_image(h_inv, rect_corners((cx, cy), axis_u, axis_v, ru / 2, rv / 2)),),
+                           area_cards=area / card_area)
     if (nu > 1 or nv > 1) and nu * nv <= 8 and abs(fu - 1) <= SIZE_TOL and abs(fv - 1) <= SIZE_TOL:
-        region = pts.astype(np.float32).reshape(-1, 1, 2)
         quads = []
         cu, cv_ = ru / nu, rv / nv
-        for i in range(nu):
-            for j in range(nv):
-                centre = np.array([cx, cy]) + ((i + 0.5) * cu - ru / 2) * axis_u + ((j + 0.5) * cv_ - rv / 2) * axis_v
-                if cv2.pointPolygonTest(region, (float(centre[0]), float(centre[1])), False) >= 0:
-                    quads.append(to_image(h_inv, rect_corners(centre, axis_u, axis_v, cu / 2, cv_ / 2)))
-        return SizedRegion("grid", tuple(quads)) if quads else SizedRegion("reject", ())
+        ii, jj = (g.ravel() for g in np.meshgrid(np.arange(nu), np.arange(nv), indexing="ij"))
+        centres = (np.array([cx, cy]) + ((ii + 0.5) * cu - ru / 2)[:, None] * axis_u
+                   + ((jj + 0.5) * cv_ - rv / 2)[:, None] * axis_v)  # (nu * nv, 2) mm
+        for centre in centres[points_in_polygon(centres, pts.astype(np.float32))]:
+            quads.append(to_image(h_inv, rect_corners(centre, axis_u, axis_v, cu / 2, cv_ / 2)))
+        return SizedRegion("grid" if quads else "reject", tuple(quads), area_cards=area / card_area)
     # one side of card length, the other short: the card continues under a neighbour
     for (full, part, ax_full, ax_part) in ((ru, rv, axis_u, axis_v), (rv, ru, axis_v, axis_u)):
         for nominal_full, nominal_part in ((w_mm, h_mm), (h_mm, w_mm)):
@@ -80,8 +84,8 @@ def classify_region(contour_px: np.ndarray, h_img_to_table: np.ndarray, size_mm:
                 sign = _hidden_side(centre, ax_part, part, full, ax_full, h_inv, face_test)
                 new_centre = centre + sign * (missing / 2) * ax_part
                 corners = rect_corners(new_centre, ax_full, ax_part, nominal_full / 2, nominal_part / 2)
-                return SizedRegion("partial", (to_image(h_inv, corners),), partial=True)
-    return SizedRegion("reject", ())
+                return SizedRegion("partial", (to_image(h_inv, corners),), partial=True, area_cards=area / card_area)
+    return SizedRegion("reject", (), area_cards=area / card_area)
 
 
 def _hidden_side(centre, ax_part, part, full, ax_full, h_inv, face_test) -> float:
@@ -103,6 +107,6 @@ def to_image(h_inv: np.ndarray, pts_mm: np.ndarray) -> np.ndarray:
 def table_sides_mm(quad_px: np.ndarray, h_img_to_table: np.ndarray) -> tuple[float, float]:
     """(short, long) side of a quad on the table, mm (means of opposite sides)."""
     t = to_table(h_img_to_table, quad_px)
-    s = np.linalg.norm(t - np.roll(t, -1, axis=0), axis=1)
+    s = np.linalg.norm(t - t[[1, 2, 3, 0]], axis=1)
     a, b = (s[0] + s[2]) / 2, (s[1] + s[3]) / 2
     return (min(a, b), max(a, b))
