@@ -142,3 +142,25 @@ def test_a_short_run_learns_exact_ends_off_the_lattice(tmp_path):
     r = train(_relation_examples(640, 0), _relation_examples(120, 1), tmp_path / "m.pt", cfg, progress=False)
     ends = [h["dev"]["end"]["ta"] for h in r["history"]]
     assert ends[-1] >= 0.9 and ends[0] < 0.2, ends
+
+
+def test_train_only_leaves_the_rest_of_a_warm_started_model_as_it_was(tmp_path):
+    import dataclasses
+
+    from cardbot.model.checkpoint import load_model
+    from cardbot.training.loop import TrainConfig, train
+
+    examples, dev = _relation_examples(96, 0), _relation_examples(32, 1)
+    base = TrainConfig(epochs=1, batch_size=32, lr=5e-3, warmup_epochs=0.2, seed=0, model=dict(TINY))
+    train(examples, dev, tmp_path / "base.pt", base, progress=False)
+    head = dataclasses.replace(base, train_only="anchor_end.", model=dict(TINY, end_anchor=True))
+    for name, cfg in (("head", head), ("still", dataclasses.replace(head, lr=0.0))):
+        train(examples, dev, tmp_path / f"{name}.pt", cfg, progress=False, init_from=tmp_path / "base.pt")
+    before = load_model(tmp_path / "base.pt").model.state_dict()
+    after, still = (load_model(tmp_path / f"{n}.pt").model.state_dict() for n in ("head", "still"))
+    assert all(torch.equal(after[k], v) for k, v in before.items())  # the trunk is untouched
+    moved = [k for k in after if k.startswith("anchor_end.") and not torch.equal(after[k], still[k])]
+    assert len(moved) >= 4, moved  # the head did learn (against the same start, not trained)
+    with pytest.raises(ConfigError, match="matches no parameter"):
+        train(examples, dev, tmp_path / "none.pt", TrainConfig(epochs=1, train_only="nothing.", model=dict(TINY)),
+              progress=False)

@@ -42,6 +42,8 @@ class TrainConfig:
     ema_decay: float = 0.0  # > 0: keep an exponential moving average of the weights (per step, this
     #                         decay); it is what is evaluated on dev, selected and saved (0 = off)
     grad_clip: float = 5.0
+    train_only: str = ""  # train only the parameters whose names start with this (e.g. "anchor_end."
+    #                       to add the anchor end to a trained model and leave the rest as it was)
     seed: int = 0
     vocab_min_count: int = 1  # words seen fewer times in train read as <unk> (2: typos train <unk>)
     threads: int = 1  # torch threads per process
@@ -182,7 +184,12 @@ def train(train_examples: Sequence[Example], dev_examples: Sequence[Example], ou
     with torch.no_grad():  # the mirror tables travel with the weights (for tta_mirror)
         model.swap_x.copy_(augment.swap_x)
         model.swap_y.copy_(augment.swap_y)
-    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    for name, p in model.named_parameters():
+        p.requires_grad_(name.startswith(cfg.train_only))
+    trained = [p for p in model.parameters() if p.requires_grad]
+    if not trained:
+        raise ConfigError(f"train_only={cfg.train_only!r} matches no parameter of the model")
+    opt = torch.optim.Adam(trained, lr=cfg.lr, weight_decay=cfg.weight_decay)
     gen = torch.Generator().manual_seed(cfg.seed * 1000 + rank)
     epoch0, best, history, seconds = 0, -1.0, [], 0.0
     ema = WeightAverage(model, cfg.ema_decay) if cfg.ema_decay > 0 else None
@@ -212,6 +219,10 @@ def train(train_examples: Sequence[Example], dev_examples: Sequence[Example], ou
         for epoch in range(epoch0, cfg.epochs):
             t0 = time.time()
             net.train()
+            if cfg.train_only:  # the frozen part runs as at inference (no dropout), as the new part will see it
+                for name, module in model.named_modules():
+                    if name and not (name + ".").startswith(cfg.train_only) and not cfg.train_only.startswith(name + "."):
+                        module.eval()
             perm = torch.randperm(len(train_set), generator=torch.Generator().manual_seed(cfg.seed + 7919 * epoch))
             mine = perm[: steps_per_epoch * cfg.batch_size * world][rank::world]  # this process's share
             total = 0.0
