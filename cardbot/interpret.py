@@ -39,6 +39,11 @@ _NUMBER_WORDS = {"one": 1, "two": 2, "three": 3, "four": 4, "five": 5, "six": 6,
                  "nine": 9, "ten": 10}
 _SUIT_WORDS = {"club": "c", "clubs": "c", "diamond": "d", "diamonds": "d", "heart": "h", "hearts": "h",
                "spade": "s", "spades": "s"}
+_COUNTED = frozenset({"space", "spaces", "card", "cards", "row", "rows", "column", "columns", "inch", "inches",
+                      "cm", "mm", "times", "place", "places", "step", "steps", "spot", "spots", "slot", "slots",
+                      "position", "positions", "width", "widths", "length", "lengths", "more", "half"})
+_PLURAL_RANKS = frozenset({"aces", "jacks", "queens", "kings", "twos", "threes", "fours", "fives", "sixes", "sevens",
+                           "eights", "nines", "tens", "2s", "3s", "4s", "5s", "6s", "7s", "8s", "9s", "10s"})
 _CARD_CODE = re.compile(r"^(10|[2-9]|[ajqk])([cdhs])$")  # a card written as its code, lower case
 _STACK_WORDS = re.compile(r"\b(on top of|onto|on to|stack|pile|cover|covering)\b", re.IGNORECASE)
 
@@ -144,7 +149,8 @@ def named_cards(text: str) -> list[tuple[str, str | None]]:
         before = words[i - 1] if i > 0 else ""
         code = _CARD_CODE.match(w)
         # "the 4c", "10h", "qs"; an ace only after "the"/"card" ("as", "ah" are words too)
-        if code and (code.group(1) != "a" or before in ("the", "card", "number")):
+        plural = before in _NUMBER_WORDS or before.isdigit() or before in ("both", "all")  # "the two 3s"
+        if code and not plural and (code.group(1) != "a" or before in ("the", "card", "number")):
             found.append((code.group(1).upper() if code.group(1).isalpha() else code.group(1), code.group(2)))
             continue
         rank = _rank_of_token(w)
@@ -152,8 +158,9 @@ def named_cards(text: str) -> list[tuple[str, str | None]]:
             if w.isdigit() and before in ("card", "cards", "block", "number"):
                 found.append((w, None))  # "card 20": a number no card has
             continue
-        counts = after in ("space", "spaces", "card", "cards", "row", "rows", "column", "columns", "inch",
-                           "inches", "cm", "mm", "times", "places", "steps", "spots", "widths", "lengths")
+        # "two spaces", "1 slot", "by 1 place", "1 and a half cards", "the two threes" count, not name
+        counts = (after in _COUNTED or after in _PLURAL_RANKS
+                  or (after == "and" and words[i + 2:i + 4] == ["a", "half"]))
         named_by = before in ("card", "cards", "block", "number")
         if w == "one" and not named_by:
             continue  # "the one on the left" is a pronoun, not the ace

@@ -57,6 +57,10 @@ def test_named_cards_skip_counts():
     assert ip.named_cards("move card 7 two spaces left of the 3") == [("7", None), ("3", None)]
     assert ip.named_cards("put the queen of hearts on the king") == [("Q", "h"), ("K", None)]
     assert ip.named_cards("move the one on the left one space up") == []
+    for text in ("move the 5 1 slot left", "push it 1 position up", "the jack right by 1 place",
+                 "the 10 1 and a half cards to the right", "the left one of the two threes", "the lower of the two 3s",
+                 "shift it 1 spot towards the bottom"):
+        assert all(rank not in ("A", "2") for rank, _ in ip.named_cards(text)), text
 
 
 def test_named_cards_read_card_codes():
