@@ -161,6 +161,7 @@ def test_train_only_leaves_the_rest_of_a_warm_started_model_as_it_was(tmp_path):
     assert all(torch.equal(after[k], v) for k, v in before.items())  # the trunk is untouched
     moved = [k for k in after if k.startswith("anchor_end.") and not torch.equal(after[k], still[k])]
     assert len(moved) >= 4, moved  # the head did learn (against the same start, not trained)
+    assert load_model(tmp_path / "head.pt").meta["init_from"]["path"] == str(tmp_path / "base.pt")
     with pytest.raises(ConfigError, match="matches no parameter"):
         train(examples, dev, tmp_path / "none.pt", TrainConfig(epochs=1, train_only="nothing.", model=dict(TINY)),
               progress=False)

@@ -213,6 +213,11 @@ def train(train_examples: Sequence[Example], dev_examples: Sequence[Example], ou
                      "unknown_dev_words": sorted(set(unknown_dev))[:50]},
             "train_config": cfg.to_dict(), "git_commit": git_commit(), "world_size": world,
             **(checkpoint_meta or {})}
+    if init is not None:  # where the weights started: the run before this one
+        meta["init_from"] = {"path": str(init_from), "git_commit": init.get("git_commit"),
+                             "train_seconds": init.get("train_seconds"), "epoch": init.get("epoch")}
+    elif state is not None and "init_from" in state:  # a resumed warm start keeps saying so
+        meta["init_from"] = state["init_from"]
     grid = mcfg.grid()
     bar = _Progress(progress and rank == 0, cfg.epochs, epoch0)
     try:
