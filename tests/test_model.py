@@ -62,7 +62,8 @@ def _inputs(c, b=3, t=7):
 
 @pytest.mark.parametrize("flags", [dict(), dict(offset_channels=False, refine="none", full_res_head=False),
                                    dict(refine="learned"), dict(grid_width=25, grid_height=25, grid_cell=1 / 12),
-                                   dict(gated_anchor=4, relation_source="lstm"), dict(tta_mirror=True)])
+                                   dict(gated_anchor=4, relation_source="lstm"), dict(tta_mirror=True),
+                                   dict(second_anchor=True, heads=7)])
 def test_shapes(flags):
     c = LangUNetConfig(vocab_size=50, channels=8, embed_dim=8, lstm_hidden=8, **flags)
     out = LangUNet(c).eval()(*_inputs(c))
@@ -183,3 +184,19 @@ def test_ensemble_checkpoint_round_trip_and_mean(tmp_path):
     save_checkpoint(make_checkpoint(LangUNet(other), vocab), tmp_path / "o.pt")
     with pytest.raises(WeightsError, match="another architecture"):
         ensemble_checkpoint([paths[0], tmp_path / "o.pt"])
+
+
+def test_second_anchor_head_selects_a_third_object_map():
+    """With second_anchor, head 3's embedding picks an object (U3) that reaches the end map; the
+    relation heads are the ones after it, and a config with too few heads is refused."""
+    c = LangUNetConfig(vocab_size=50, channels=8, embed_dim=8, lstm_hidden=8, second_anchor=True, heads=5)
+    assert c.n_relation_heads == 2
+    m = LangUNet(c).eval()
+    inputs = _inputs(c)
+    before = m(*inputs).logits
+    with torch.no_grad():
+        m.select_anchor2.weight.mul_(5.0)
+    assert not torch.allclose(m(*inputs).logits, before)
+    assert m.gate.out_features == 2 * c.gated_anchor  # K gated channels per anchor
+    with pytest.raises(ValueError, match="attention heads"):
+        LangUNet(LangUNetConfig(vocab_size=50, channels=8, embed_dim=8, lstm_hidden=8, second_anchor=True, heads=4))

@@ -91,7 +91,9 @@ def test_numpy_lang_unet_matches_the_shipped_weights():
     dict(decode="softargmax", refine="learned", relation_source="lstm"),
     dict(offset_channels=False, gated_anchor=0, full_res_head=False, refine="none", heads=4),
     dict(end_offset=True, depth=3, channels=16, attn_kernel=5),
-], ids=["softargmax-learned-lstm", "paper-like", "end-offset-depth3"])
+    dict(second_anchor=True, heads=7),
+    dict(second_anchor=True, heads=5, gated_anchor=0, relation_source="lstm"),
+], ids=["softargmax-learned-lstm", "paper-like", "end-offset-depth3", "second-anchor", "second-anchor-ungated"])
 def test_numpy_lang_unet_matches_every_config_flag(tmp_path, flags):
     from cardbot.language import Vocabulary
 

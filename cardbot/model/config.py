@@ -45,9 +45,17 @@ class LangUNetConfig:
     end_offset: bool = False  # the end map predicts a sub-cell offset per cell (2 more output maps):
     #                          a card world's ends (anchor + one pitch) lie off the cell lattice, up to
     #                          half a cell (0.083) from a cell centre, more than the TA tolerance (0.05)
+    second_anchor: bool = False  # head 3 selects a second anchor object (U3, and its own K gated channels);
+    #                             the relation heads are then heads 4.. ("right of 11 and above 20",
+    #                             "between 5 and 9": 28 % of Blocks dev names 3 or more blocks)
     end_anchor: bool = False  # a second end, exact by construction: the mean of one or two cards' positions
     #                          (or the table centre) plus a step in half pitches, with a gate choosing it
     #                          or the heat map's end (model/anchor_end.py)
+
+    @property
+    def n_relation_heads(self) -> int:
+        """Heads after the start and anchor selections (their embeddings are tiled into V)."""
+        return self.heads - (3 if self.second_anchor else 2)
 
     def grid(self) -> Grid:
         return Grid(self.grid_width, self.grid_height, self.grid_cell)

@@ -97,8 +97,8 @@ class LangUNet(nn.Module):
         c = self.config = config
         if c.refine not in ("none", "exact", "learned"):
             raise ValueError(f"refine must be none, exact or learned, not {c.refine!r}")
-        if c.heads < 4:
-            raise ValueError("Lang-UNet needs at least 4 attention heads")
+        if c.heads < 4 or c.n_relation_heads < 2:
+            raise ValueError("Lang-UNet needs at least 4 attention heads (5 with second_anchor)")
         if c.decode not in ("softargmax", "argmax"):
             raise ValueError(f"decode must be softargmax or argmax, not {c.decode!r}")
         if c.relation_source not in ("embeddings", "lstm"):
@@ -106,12 +106,14 @@ class LangUNet(nn.Module):
         self.encoder = InstructionEncoder(c)
         self.select_start = nn.Linear(c.embed_dim, c.n_identities)  # e_1 -> N_o
         self.select_anchor = nn.Linear(c.embed_dim, c.n_identities)  # e_2 -> N_o
-        n_offset = (2 if c.offset_channels else 0) + c.gated_anchor
+        self.select_anchor2 = nn.Linear(c.embed_dim, c.n_identities) if c.second_anchor else None  # e_3 -> N_o
+        n_anchors = 2 if c.second_anchor else 1
+        n_offset = (2 if c.offset_channels else 0) + c.gated_anchor * n_anchors + (n_anchors - 1)
         rel_dim = c.embed_dim if c.relation_source == "embeddings" else 2 * c.lstm_hidden
-        n_rel = (c.heads - 2) * rel_dim  # e_3, e_4 (and any further heads) tiled
+        n_rel = c.n_relation_heads * rel_dim  # e_3, e_4 (and any further heads) tiled
         self.unet = UNet(3 + n_offset + n_rel, c)
-        n_local = 3 + n_offset  # U1, U2, S (, F, gated U2) skip straight to the head at full resolution
-        self.gate = nn.Linear((c.heads - 2) * rel_dim, c.gated_anchor) if c.gated_anchor else None
+        n_local = 3 + n_offset  # U1, U2, S (, F, gated U2, U3, gated U3) skip straight to the head at full resolution
+        self.gate = nn.Linear(n_rel, c.gated_anchor * n_anchors) if c.gated_anchor else None
         self.head_conv = (nn.Conv2d(c.channels + n_local, c.channels, c.kernel, padding=c.kernel // 2)
                           if c.full_res_head else None)
         n_out = 2 + (4 if c.refine == "learned" else 0) + (2 if c.end_offset else 0)
@@ -119,7 +121,7 @@ class LangUNet(nn.Module):
         self.out = nn.Conv2d(n_feat, n_out, 1)
         if c.end_anchor and c.tta_mirror:
             raise ValueError("end_anchor does not combine with tta_mirror")
-        self.anchor_end = AnchorEnd(n_feat + 2, (c.heads - 2) * rel_dim, c.grid_cell) if c.end_anchor else None
+        self.anchor_end = AnchorEnd(n_feat + 2, n_rel, c.grid_cell) if c.end_anchor else None
         grid = c.grid()
         cy, cx = torch.meshgrid(grid.centres_y(), grid.centres_x(), indexing="ij")  # (H, W) each
         self.register_buffer("centres", torch.stack([cx, cy]), persistent=False)  # (2, H, W)
@@ -173,12 +175,18 @@ class LangUNet(nn.Module):
         u1 = torch.einsum("bnhw,bn->bhw", x, sel1)[:, None]  # (B, 1, H, W)
         u2 = torch.einsum("bnhw,bn->bhw", x, sel2)[:, None]  # (B, 1, H, W)
         local = [u1, u2, s] + ([f] if c.offset_channels else [])
-        rel = (heads if c.relation_source == "embeddings" else context)[:, 2:]  # (B, heads-2, D or 2h)
-        if self.gate is not None:
-            g = self.gate(rel.reshape(b, -1))  # (B, K) from e_3, e_4 (and any further heads)
-            local.append(u2 * g[:, :, None, None])  # (B, K, H, W)
-        rel_flat = rel.reshape(b, -1)  # (B, (heads-2)*D)
-        rel = rel_flat[:, :, None, None].expand(-1, -1, h, w)  # (B, (heads-2)*D, H, W)
+        first_rel = 3 if c.second_anchor else 2
+        rel = (heads if c.relation_source == "embeddings" else context)[:, first_rel:]  # (B, R, D or 2h)
+        g = self.gate(rel.reshape(b, -1)) if self.gate is not None else None  # (B, K or 2K) from the relation heads
+        if g is not None:
+            local.append(u2 * g[:, :c.gated_anchor, None, None])  # (B, K, H, W)
+        if self.select_anchor2 is not None:
+            u3 = torch.einsum("bnhw,bn->bhw", x, self.select_anchor2(heads[:, 2]))[:, None]  # (B, 1, H, W)
+            local.append(u3)
+            if g is not None:
+                local.append(u3 * g[:, c.gated_anchor:, None, None])  # (B, K, H, W)
+        rel_flat = rel.reshape(b, -1)  # (B, R*D)
+        rel = rel_flat[:, :, None, None].expand(-1, -1, h, w)  # (B, R*D, H, W)
         up = self.unet(torch.cat(local + [rel], 1))  # (B, C, H, W)
         feat = torch.cat([up] + local, 1)
         if self.head_conv is not None:
