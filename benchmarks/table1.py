@@ -6,10 +6,17 @@ python benchmarks/table1.py [--smoke] [--device cpu|cuda] [--models a,b] [--retr
 -> benchmarks/results/table1.md (and table1.json beside it)
 
 Full mode trains each model within BUDGET_S[dataset][model] seconds of wall clock (and at most
-MAX_EPOCHS epochs), keeping the best epoch on the validation split (synthetic dev; Blocks: every
-10th training world). The budgets add up to about 2.8 h on this 2-core CPU (one thread per run),
-one working session. Checkpoints go to --weights-dir and are loaded instead of retrained on the
-next run (--retrain to train again). Scores: synthetic test (8,416); Blocks dev (the project
+MAX_EPOCHS epochs; RECIPE holds a row's own settings), keeping the best epoch on the validation
+split (synthetic dev; Blocks: every 10th training world). Per-model budgets (seconds, one thread
+on the shared 2-core CPU) are in BUDGET_S below; they add up to about 3.3 h, of which the
+synthetic Lang-UNet row (5300 s, the run of weights/SYNTHETIC.md) is shipped as
+weights/synthetic-lang-unet.pt and loaded rather than retrained, leaving about 1.8 h.
+Where a row is found: --weights-dir/<dataset>-<model>.pt (written by an earlier run), else
+weights/<dataset>-<model>.pt (shipped; --no-shipped to skip), else it is trained. Every epoch
+writes the row's checkpoint and a .resume state beside it, so a run cut off by the end of a
+session resumes that row on the next run (its budget counts the seconds already spent); the
+.resume file is removed when the row is complete. --retrain trains every row again.
+Scores: synthetic test (8,416); Blocks dev (the project
 keeps the Blocks test file away from development; --blocks-split test where a copy exists).
 --smoke: a 200-instruction synthetic set, 32 training and 32 scored examples per dataset, one
 epoch per model: it checks that every row runs, not how good it is (the tests run it).
@@ -18,6 +25,7 @@ epoch per model: it checks that every row runs, not how good it is (the tests ru
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import platform
 import sys
@@ -48,31 +56,54 @@ PAPER_SYNTHETIC = {"center": (0.6018, 0.02), "random": (1.2539, 0.25), "lstm": (
 # wall-clock seconds per model (one CPU thread on the 2-core development machine)
 BUDGET_S = {
     "synthetic": {"lstm": 300, "lstm-cnn": 600, "lstm-cnn-sa": 600, "lstm-unet": 900, "rnn-noattn-noground": 120,
-                  "lstm-attn-noground": 300, "lang-fcnet": 600, "lang-unet": 3600},
+                  "lstm-attn-noground": 300, "lang-fcnet": 600, "lang-unet": 5300},
     "blocks": {"lstm": 120, "lstm-cnn": 300, "lstm-cnn-sa": 300, "lstm-unet": 600, "rnn-noattn-noground": 60,
                "lstm-attn-noground": 200, "lang-fcnet": 300, "lang-unet": 1200},
 }
 MAX_EPOCHS = {"synthetic": 30, "blocks": 60}
+# a row's own recipe where it differs from the defaults (the shipped weights' card gives why)
+RECIPE = {("synthetic", "lang-unet"): {"epochs": 40, "lr_schedule": "cosine", "max_val": 100_000}}
+SHIPPED_DIR = ROOT / "weights"  # weights/<dataset>-<model>.pt, loaded when --weights-dir has none
 SMOKE_N = 32
 
 
 def run_cell(name: str, dataset: str, data_dir: Path, eval_split: str, args, weights_dir: Path) -> dict:
+    """Load the row's checkpoint (--weights-dir, else the one shipped in weights/), finish a row
+    whose training was cut off (its .resume state is still there), or train it from scratch."""
     path = weights_dir / f"{dataset}-{name}.pt"
+    shipped = SHIPPED_DIR / f"{dataset}-{name}.pt"
     smoke = args.smoke
-    settings = T.TrainSettings(epochs=1 if smoke else MAX_EPOCHS[dataset],
+    settings = T.TrainSettings(epochs=args.max_epochs or (1 if smoke else MAX_EPOCHS[dataset]),
                                max_seconds=float("inf") if smoke else BUDGET_S[dataset].get(name, 0) * args.budget_scale,
                                max_train=SMOKE_N if smoke else 0, max_val=SMOKE_N if smoke else 2000,
                                batch_size=16 if smoke else 64, device=args.device, threads=args.threads)
-    if path.is_file() and not args.retrain:
+    if not smoke:
+        settings = dataclasses.replace(settings, **RECIPE.get((dataset, name), {}))
+        if args.max_epochs:
+            settings = dataclasses.replace(settings, epochs=args.max_epochs)
+    resume = path.is_file() and T.resume_path(path).is_file()
+    if resume and not args.retrain:
+        done = T.resume_progress(path)
+        if done["epochs_started"] >= settings.epochs or done["seconds"] >= settings.max_seconds:
+            T.resume_path(path).unlink()  # cut off after its last epoch: complete as it is
+            resume = False
+    if args.retrain:
+        resume = False
+    elif not resume and not path.is_file() and not smoke and args.shipped and shipped.is_file():
+        path = shipped
+    if path.is_file() and not resume and not args.retrain:
         model, vocab, meta = T.load(path)
         model.to(args.device)
         info = {"epochs": meta["epochs"], "seconds": meta["seconds"], "loaded": str(path)}
     else:
-        r = T.train(name, dataset, data_dir, settings, log=lambda m: print("  " + m, flush=True))
+        trainable = getattr(T.build(name, _probe_spec(dataset)), "trainable", True)
+        r = T.train(name, dataset, data_dir, settings, log=lambda m: print("  " + m, flush=True),
+                    out=path if trainable else None, resume=resume)
         model, vocab = r.model, r.vocab
-        if getattr(model, "trainable", True):
+        if trainable:
             T.save(r, name, dataset, path, settings)
-        info = {"epochs": r.epochs, "seconds": r.seconds, "loaded": None}
+            T.resume_path(path).unlink(missing_ok=True)  # the row is complete: the next run loads it
+        info = {"epochs": r.epochs, "seconds": r.seconds, "loaded": None, "resumed": resume}
     examples = load_split(dataset, data_dir, eval_split)
     if smoke:
         examples = examples[:SMOKE_N]
@@ -83,6 +114,14 @@ def run_cell(name: str, dataset: str, data_dir: Path, eval_split: str, args, wei
     budget = None if smoke or not getattr(model, "trainable", True) else BUDGET_S[dataset].get(name)
     return {"model": name, "dataset": dataset, "eval_split": eval_split, "metrics": metrics,
             "budget_s": budget, "start_by_template": by_template, **info}
+
+
+def _probe_spec(dataset: str):
+    """A spec only to ask whether a model trains at all (Center and Random do not)."""
+    from cardbot.language import Vocabulary
+    from cardbot.model.baselines.data import spec_for
+
+    return spec_for(dataset, Vocabulary(("<pad>", "<unk>", "a")))
 
 
 def _pct(v: float) -> str:
@@ -120,7 +159,8 @@ def markdown(cells: list[dict], args, hardware: str, total_s: float) -> str:
         lines.append("| " + " | ".join(row) + " |")
     lines += ["", "## Training", "", "| Model | Dataset | Epochs | Time (s) | Budget (s) | Source |", "|---|---|---|---|---|---|"]
     for c in cells:
-        src = f"loaded {Path(c['loaded']).name}" if c["loaded"] else ("no training" if c["seconds"] == 0 else "trained")
+        src = (f"loaded {Path(c['loaded']).name}" if c["loaded"] else "no training" if c["seconds"] == 0
+               else "trained (resumed)" if c.get("resumed") else "trained")
         lines.append(f"| {TITLES[c['model']]} | {c['dataset']} | {c['epochs']:.2f} | {c['seconds']:.0f} | "
                      f"{c['budget_s'] if c['budget_s'] is not None else '-'} | {src} |")
     lines += ["", "Command: `python benchmarks/table1.py " + " ".join(sys.argv[1:]) + "`", ""]
@@ -139,6 +179,9 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--blocks-split", default="dev")
     ap.add_argument("--weights-dir", type=Path, help="checkpoints to load or write (default: CARDBOT_HOME/table1)")
     ap.add_argument("--retrain", action="store_true", help="train even where a checkpoint exists")
+    ap.add_argument("--max-epochs", type=int, default=0, help="epochs per row (default: MAX_EPOCHS, or RECIPE; smoke: 1)")
+    ap.add_argument("--no-shipped", dest="shipped", action="store_false",
+                    help="do not load weights/<dataset>-<model>.pt for rows missing from --weights-dir")
     ap.add_argument("--budget-scale", type=float, default=1.0, help="multiply every budget (e.g. 0.1 for a quick look)")
     ap.add_argument("--out", type=Path, help="markdown file (default: benchmarks/results/table1.md, smoke: table1-smoke.md)")
     args = ap.parse_args(argv)

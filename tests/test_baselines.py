@@ -12,6 +12,7 @@ from typer.testing import CliRunner
 from cardbot.cli.baselines_cmd import add_eval, add_train
 from cardbot.cli.common import new_app
 from cardbot.data import Example
+from cardbot.errors import BadInput
 from cardbot.data.synthetic import write_dataset
 from cardbot.model.baselines import MODELS, OFFSETS, STEP_BOARD, ModelSpec, render
 from cardbot.model.baselines import train as T
@@ -242,3 +243,94 @@ def test_training_goes_on_from_a_checkpoint(synth_dir, tmp_path):
     assert moved < 0.1 * far  # one step away from the checkpoint, not from a fresh start
     with pytest.raises(T.BaselineWeightsError, match="cannot start"):
         T.train("lang-fcnet", "synthetic", synth_dir, settings, init_from=tmp_path / "a.pt")
+
+
+class _Crash(RuntimeError):
+    pass
+
+
+def test_a_run_stopped_after_an_epoch_resumes_where_it_was(synth_dir, tmp_path):
+    """The per-epoch checkpoint and resume state: a run killed during epoch 2 (here: its log line
+    raises before epoch 2 is checkpointed) goes on from epoch 1 and ends exactly where an
+    uninterrupted run ends: same losses, same weights."""
+    two = T.TrainSettings(epochs=2, batch_size=8, max_train=24, max_val=8)
+    whole = T.train("lstm", "synthetic", synth_dir, two)
+    out = tmp_path / "run.pt"
+
+    def crash_in_epoch_2(line: str) -> None:
+        if "epoch 2.00" in line:
+            raise _Crash(line)
+
+    with pytest.raises(_Crash):
+        T.train("lstm", "synthetic", synth_dir, two, log=crash_in_epoch_2, out=out)
+    _, _, meta = T.load(out)  # the file left by the "crash": the best of epoch 1, loadable
+    assert meta["epochs"] == 1.0 and len(meta["history"]) == 1
+    lines = []
+    resumed = T.train("lstm", "synthetic", synth_dir, two, log=lines.append, out=out, resume=True)
+    assert "resumed" in lines[0] and len(lines) == 2 and "epoch 2.00" in lines[1]
+    assert resumed.epochs == 2.0 and [h["epoch"] for h in resumed.history] == [1.0, 2.0]
+    assert [h["loss"] for h in resumed.history] == [h["loss"] for h in whole.history]
+    assert resumed.history[1]["loss"] < resumed.history[0]["loss"]
+    for a, b in zip(resumed.model.state_dict().values(), whole.model.state_dict().values()):
+        assert torch.equal(a, b)
+    _, _, meta = T.load(out)
+    assert meta["epochs"] == 2.0 and len(meta["history"]) == 2
+    with pytest.raises(BadInput, match="already done"):
+        T.train("lstm", "synthetic", synth_dir, two, out=out, resume=True)
+    with pytest.raises(T.BaselineWeightsError, match="cannot resume 'lang-fcnet'"):
+        T.train("lang-fcnet", "synthetic", synth_dir, two, out=out, resume=True)
+    with pytest.raises(T.BaselineWeightsError, match="nothing to resume"):
+        T.train("lstm", "synthetic", synth_dir, two, out=tmp_path / "none.pt", resume=True)
+    T.resume_path(out).write_bytes(b"not a torch file")
+    with pytest.raises(T.BaselineWeightsError, match="not a loadable resume state"):
+        T.train("lstm", "synthetic", synth_dir, two, out=out, resume=True)
+
+
+def test_cli_resume_adds_epochs(synth_dir, tmp_path):
+    train_app = new_app("train")
+    add_train(train_app)
+    train_app.command("other")(lambda: None)
+    runner = CliRunner()
+    w = tmp_path / "lstm.pt"
+    args = ["baseline", "lstm", "synthetic", "--data", str(synth_dir), "--out", str(w), "--max-train", "16"]
+    res = runner.invoke(train_app, args + ["--epochs", "1"])
+    assert res.exit_code == 0, res.output
+    assert T.resume_path(w).is_file()
+    res = runner.invoke(train_app, args + ["--epochs", "2", "--resume"])
+    assert res.exit_code == 0, res.output
+    assert "2.00 epochs" in res.stdout
+    _, _, meta = T.load(w)
+    assert [h["epoch"] for h in meta["history"]] == [1.0, 2.0]
+    res = runner.invoke(train_app, args + ["--epochs", "3", "--resume", "--lr-schedule", "step"])
+    assert res.exit_code == 2 and "use constant or cosine" in res.output
+
+
+def test_cosine_schedule_runs_from_lr_to_its_floor():
+    s = T.TrainSettings(epochs=10, lr=1e-3, lr_schedule="cosine", lr_floor=0.02)
+    assert T.lr_at(s, 0.0) == pytest.approx(1e-3)
+    assert T.lr_at(s, 5.0) == pytest.approx(0.51e-3)
+    assert T.lr_at(s, 10.0) == pytest.approx(2e-5) == T.lr_at(s, 12.0)
+    assert T.lr_at(T.TrainSettings(epochs=10), 7.5) == 1e-3
+    budget = T.TrainSettings(epochs=100, lr=1e-3, lr_schedule="cosine", lr_floor=0.02, max_seconds=60.0)
+    assert T.lr_at(budget, 1.0, 30.0) == pytest.approx(0.51e-3)  # the budget comes first: half of it is spent
+    assert T.lr_at(budget, 50.0, 1.0) == pytest.approx(0.51e-3)  # the epochs come first
+
+
+def test_a_lang_unet_checkpoint_keeps_its_own_config(synth_batch, tmp_path):
+    """The network's config travels with the weights: a non-default Lang-UNet loads as it was
+    trained, whatever cardbot's defaults are by then."""
+    from cardbot.model.baselines.pipelined import LangUNetModel, lang_unet_config
+
+    spec, data = synth_batch
+    torch.manual_seed(0)
+    small = LangUNetModel(spec, lang_unet_config(spec, channels=8, heads=4, gated_anchor=0)).eval()
+    from cardbot.language import Vocabulary
+
+    words = Vocabulary(tuple(["<pad>", "<unk>"] + [f"w{i}" for i in range(spec.vocab_size - 2)]))
+    r = T.TrainResult(small, words, spec, 1.0, 1.0, {"n": 0, "start": {}, "end": None})
+    T.save(r, "lang-unet", "synthetic", tmp_path / "small.pt", T.TrainSettings())
+    model, _, meta = T.load(tmp_path / "small.pt")
+    assert meta["net_config"]["channels"] == 8 and model.net.config.heads == 4
+    assert T.evaluate(model, data) == T.evaluate(small, data)
+    with pytest.raises(T.BaselineWeightsError, match="only for lang-unet"):
+        T.build("lstm", spec, meta["net_config"])

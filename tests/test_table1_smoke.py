@@ -72,3 +72,29 @@ def test_rejects_an_unknown_model(tmp_path):
 
     with pytest.raises(BadInput, match="unknown model"):
         _table1().main(["--smoke", "--models", "lstm,gpt", "--out", str(tmp_path / "x.md")])
+
+
+def test_a_row_cut_off_mid_training_is_resumed_then_loaded(tmp_path):
+    """Across sessions: a row whose training stopped after epoch 1 (checkpoint and .resume left
+    behind) goes on to epoch 2 on the next run; the run after that loads it."""
+    from cardbot.data.synthetic import write_dataset
+    from cardbot.model.baselines import train as T
+
+    syn, w = tmp_path / "syn", tmp_path / "w"
+    write_dataset(syn, 200, seed=0)
+    row = w / "synthetic-lstm.pt"
+    T.train("lstm", "synthetic", syn, T.TrainSettings(epochs=1, batch_size=16, max_train=32, max_val=32), out=row)
+    assert T.resume_path(row).is_file()
+    t1 = _table1()
+    args = ["--smoke", "--models", "lstm", "--datasets", "synthetic", "--synthetic-dir", str(syn),
+            "--weights-dir", str(w), "--max-epochs", "2"]
+    t1.main(args + ["--out", str(tmp_path / "a.md")])
+    (cell,) = json.loads((tmp_path / "a.json").read_text())["cells"]
+    assert cell["resumed"] and cell["epochs"] == 2.0 and cell["loaded"] is None
+    assert not T.resume_path(row).exists()
+    _, _, meta = T.load(row)
+    assert [h["epoch"] for h in meta["history"]] == [1.0, 2.0]
+    assert "trained (resumed)" in (tmp_path / "a.md").read_text()
+    t1.main(args + ["--out", str(tmp_path / "b.md")])
+    (again,) = json.loads((tmp_path / "b.json").read_text())["cells"]
+    assert again["loaded"] == str(row) and again["metrics"] == cell["metrics"]

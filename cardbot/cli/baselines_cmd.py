@@ -12,6 +12,8 @@ import typer
 from ..errors import BadInput
 from .common import err, out
 
+SYNTHETIC_WEIGHTS = "synthetic-lang-unet.pt"  # shipped in weights/, trained by /work/runs/synthetic
+
 
 def add_train(train_app: typer.Typer) -> None:
     """Add `baseline` to the `train` sub-app."""
@@ -22,9 +24,15 @@ def add_train(train_app: typer.Typer) -> None:
                                                   "rnn-noattn-noground, lstm-attn-noground, lang-fcnet, lang-unet")],
         dataset: Annotated[str, typer.Argument(help="synthetic or blocks")],
         data: Annotated[Path, typer.Option("--data", help="Folder of the dataset (cardbot data synthetic --out / the Blocks files).")],
-        out_path: Annotated[Path, typer.Option("--out", help="Checkpoint to write.")] = Path("baseline.pt"),
-        epochs: Annotated[int, typer.Option("--epochs", help="Passes over the training split.")] = 10,
-        budget: Annotated[float, typer.Option("--budget", help="Wall-clock seconds at most (0: no limit).")] = 0.0,
+        out_path: Annotated[Path, typer.Option("--out", help="Checkpoint to write (best epoch on validation, "
+                                                             "rewritten after every epoch; OUT.resume holds the resume state).")] = Path("baseline.pt"),
+        epochs: Annotated[int, typer.Option("--epochs", help="Passes over the training split (in all, counting resumed ones).")] = 10,
+        resume: Annotated[bool, typer.Option("--resume", help="Go on from OUT.resume (same model, data and settings) "
+                                                              "up to --epochs in all.")] = False,
+        lr_schedule: Annotated[str, typer.Option("--lr-schedule", help="constant (the paper's) or cosine "
+                                                                       "(annealed over --epochs or --budget, whichever ends first).")] = "constant",
+        budget: Annotated[float, typer.Option("--budget", help="Wall-clock seconds at most, in all (a resumed run counts "
+                                                          "the seconds already spent; 0: no limit).")] = 0.0,
         batch_size: Annotated[int, typer.Option("--batch-size")] = 64,
         max_train: Annotated[int, typer.Option("--max-train", help="Use only the first N training examples (0: all).")] = 0,
         seed: Annotated[int, typer.Option("--seed")] = 0,
@@ -38,9 +46,10 @@ def add_train(train_app: typer.Typer) -> None:
         if epochs < 1 or batch_size < 1:
             raise BadInput("--epochs and --batch-size must be at least 1")
         settings = TrainSettings(epochs=epochs, batch_size=batch_size, max_seconds=budget or float("inf"),
-                                 max_train=max_train, seed=seed, threads=threads, device=_device(device))
-        result = train(model, dataset, data, settings, log=err.print)
-        save(result, model, dataset, out_path, settings)
+                                 max_train=max_train, seed=seed, threads=threads, device=_device(device),
+                                 lr_schedule=lr_schedule)
+        result = train(model, dataset, data, settings, log=err.print, out=out_path, resume=resume)
+        save(result, model, dataset, out_path, settings)  # also for the untrained models, which run no epoch
         m = result.val_metrics
         out.print(f"{model} on {dataset}: {result.epochs:.2f} epochs in {result.seconds:.0f} s; validation start "
                   f"MSE {m['start']['mse']:.4f} TA {m['start']['ta']:.2%}"
@@ -115,11 +124,16 @@ def add_eval(eval_app: typer.Typer) -> None:
     @eval_app.command("synthetic")
     def synthetic(
         file: Annotated[Path, typer.Argument(help="A synthetic scene file (cardbot data synthetic).")],
-        weights: Annotated[Optional[Path], typer.Option("--weights", help="A baseline or Lang-UNet checkpoint.")] = None,
+        weights: Annotated[Optional[Path], typer.Option("--weights", help="A baseline or Lang-UNet checkpoint "
+                                                        f"(default, without --model: weights/{SYNTHETIC_WEIGHTS}).")] = None,
         model: Annotated[Optional[str], typer.Option("--model", help="Model name (center and random need no weights).")] = None,
         as_json: Annotated[bool, typer.Option("--json", help="Print JSON for scripts.")] = False,
     ) -> None:
         """Start MSE and tolerable accuracy (|dx|, |dy| < 0.05) on synthetic scenes."""
+        if weights is None and model is None:
+            from ..paths import weights_dir
+
+            weights = weights_dir() / SYNTHETIC_WEIGHTS  # the shipped Lang-UNet (weights/SYNTHETIC.md)
         metrics = score_file("synthetic", file, weights, model)
         _show(metrics, f"{file.name}: {metrics['n']} instructions ({weights.name if weights else model})", as_json)
 

@@ -1,10 +1,14 @@
 """Train and score any model of the registry: Adam (the paper's lr 1e-3, weight decay 1e-9),
 each model's own loss, a wall-clock budget per model, the best epoch on the validation split
 kept; self-describing checkpoints ("cardbot-baseline": model name, spec, vocabulary, weights).
+Crash-safe: given `out`, every epoch rewrites the best weights there and the resume state
+("cardbot-baseline-resume": optimiser, last weights, epoch, random generators) in OUT.resume,
+each atomically; `resume=True` goes on from it and ends where an unbroken run would.
 """
 
 from __future__ import annotations
 
+import copy
 import math
 import time
 from dataclasses import asdict, dataclass, field
@@ -21,6 +25,7 @@ from .common import Batch, ModelSpec
 from .data import build_vocab, encode, load_split, spec_for
 
 FORMAT = "cardbot-baseline"
+RESUME_FORMAT = "cardbot-baseline-resume"
 VERSION = 1
 VALIDATION = {"synthetic": "dev", "blocks": "val"}  # the split that picks the best epoch
 
@@ -43,6 +48,8 @@ class TrainSettings:
     seed: int = 0
     threads: int = 1
     device: str = "cpu"
+    lr_schedule: str = "constant"  # or "cosine" (annealed over `epochs` to lr_floor * lr)
+    lr_floor: float = 0.02
 
 
 @dataclass
@@ -61,9 +68,23 @@ def check_model_name(name: str) -> None:
         raise BadInput(f"unknown model {name!r}; use one of {', '.join(MODELS)}")
 
 
-def build(name: str, spec: ModelSpec) -> torch.nn.Module:
+def build(name: str, spec: ModelSpec, net_config: dict | None = None) -> torch.nn.Module:
+    """`net_config`: the Lang-UNet's LangUNetConfig as a dict (from a checkpoint), so that weights
+    keep loading after cardbot's default config changes; None: the current defaults."""
     check_model_name(name)
-    return MODELS[name](spec)
+    if net_config is None:
+        return MODELS[name](spec)
+    if name != "lang-unet":
+        raise BaselineWeightsError(f"a network config is only for lang-unet, not {name!r}")
+    from ..config import LangUNetConfig
+
+    return MODELS[name](spec, LangUNetConfig.from_dict(net_config))
+
+
+def net_config_of(model: torch.nn.Module) -> dict | None:
+    """The wrapped Lang-UNet's config (to store with its weights); None for the other models."""
+    net = getattr(model, "net", None)
+    return net.config.to_dict() if net is not None and hasattr(net, "config") else None
 
 
 @torch.no_grad()
@@ -100,10 +121,39 @@ def evaluate_by_group(model: torch.nn.Module, data: Batch, groups: list[str], de
     return out
 
 
+def resume_path(out: Path) -> Path:
+    """Where train() keeps the resume state beside the best-weights file `out`."""
+    out = Path(out)
+    return out.with_name(out.name + ".resume")
+
+
+def lr_at(settings: TrainSettings, progress_epochs: float, seconds: float = 0.0) -> float:
+    """The learning rate after `progress_epochs` epochs and `seconds` of training: constant (the
+    paper's) or cosine-annealed to lr_floor * lr over settings.epochs or, when that comes first,
+    over the budget settings.max_seconds (so a run cut by its budget still ends annealed)."""
+    if settings.lr_schedule == "constant":
+        return settings.lr
+    frac = progress_epochs / settings.epochs
+    if math.isfinite(settings.max_seconds) and settings.max_seconds > 0:
+        frac = max(frac, seconds / settings.max_seconds)
+    floor = settings.lr * settings.lr_floor
+    return floor + (settings.lr - floor) * 0.5 * (1.0 + math.cos(math.pi * min(frac, 1.0)))
+
+
 def train(name: str, dataset: str, data_dir: Path, settings: TrainSettings = TrainSettings(),
-          log: Callable[[str], None] = lambda s: None, init_from: Path | None = None) -> TrainResult:
-    """`init_from`: a checkpoint of the same model and data to go on training from."""
+          log: Callable[[str], None] = lambda s: None, init_from: Path | None = None,
+          out: Path | None = None, resume: bool = False) -> TrainResult:
+    """`init_from`: a checkpoint of the same model and data to start from (fresh optimiser).
+    `out`: after every epoch, write the best-on-validation weights there (a `load`-able file) and
+    the resume state (optimiser, last weights, epoch, random generators) to resume_path(out).
+    `resume`: go on from resume_path(out) up to settings.epochs epochs in all; settings.max_seconds
+    is the budget of the whole run (the seconds before the resume count). An epoch cut short by the
+    budget counts as done."""
     check_model_name(name)
+    if settings.lr_schedule not in ("constant", "cosine"):
+        raise BadInput(f"lr schedule {settings.lr_schedule!r}: use constant or cosine")
+    if resume and out is None:
+        raise BadInput("resume needs the checkpoint path (out) whose .resume state to continue")
     torch.manual_seed(settings.seed)
     torch.set_num_threads(settings.threads)
     train_ex = load_split(dataset, data_dir, "train")
@@ -111,7 +161,8 @@ def train(name: str, dataset: str, data_dir: Path, settings: TrainSettings = Tra
         train_ex = train_ex[:settings.max_train]
     vocab = build_vocab(train_ex)
     spec = spec_for(dataset, vocab)
-    model = build(name, spec)
+    state = load_resume(resume_path(out), name, dataset, vocab) if resume else None
+    model = build(name, spec, state.get("net_config") if state else None)
     if init_from is not None:
         start_model, start_vocab, meta = load(init_from)
         if meta["model"] != name or start_vocab != vocab:
@@ -126,13 +177,27 @@ def train(name: str, dataset: str, data_dir: Path, settings: TrainSettings = Tra
     data, _ = encode(train_ex, vocab, spec.n_identities)
     opt = torch.optim.Adam(model.parameters(), lr=settings.lr, weight_decay=settings.weight_decay)
     gen = torch.Generator().manual_seed(settings.seed)
-    best, best_state, history, epochs = None, None, [], 0.0
+    best, best_state, history, epochs, first_epoch, seconds_before = None, None, [], 0.0, 0, 0.0
+    if resume:
+        model.load_state_dict(state["last_state"])
+        opt.load_state_dict(state["optimizer"])
+        gen.set_state(state["generator"])
+        torch.set_rng_state(state["torch_rng"])
+        best, best_state = (state["best_score"], state["best_metrics"]), state["best_state"]
+        history, epochs, first_epoch = list(state["history"]), float(state["epochs"]), int(state["epochs_started"])
+        seconds_before = float(state["seconds"])
+        if first_epoch >= settings.epochs:
+            raise BadInput(f"{resume_path(out)}: {first_epoch} of {settings.epochs} epochs already done; "
+                           "raise --epochs to go on")
+        log(f"{name}: resumed from {resume_path(out)} after {epochs:.2f} epochs ({seconds_before:.0f} s)")
     steps_per_epoch = math.ceil(len(data) / settings.batch_size)
-    for epoch in range(settings.epochs):
+    for epoch in range(first_epoch, settings.epochs):
         model.train()
         order = torch.randperm(len(data), generator=gen)
         total, seen, stopped = 0.0, 0, False
         for k in range(steps_per_epoch):
+            for group in opt.param_groups:
+                group["lr"] = lr_at(settings, epoch + k / steps_per_epoch, seconds_before + time.perf_counter() - t0)
             batch = data.take(order[k * settings.batch_size:(k + 1) * settings.batch_size]).to(settings.device)
             loss = model.loss(model(batch), batch)
             opt.zero_grad()
@@ -140,40 +205,96 @@ def train(name: str, dataset: str, data_dir: Path, settings: TrainSettings = Tra
             torch.nn.utils.clip_grad_norm_(model.parameters(), 5.0)
             opt.step()
             total, seen = total + float(loss.detach()) * len(batch), seen + len(batch)
-            if time.perf_counter() - t0 > settings.max_seconds:
+            if seconds_before + time.perf_counter() - t0 > settings.max_seconds:
                 stopped = True
                 epochs = epoch + (k + 1) / steps_per_epoch
                 break
         else:
             epochs = epoch + 1.0
         m = evaluate(model, val, settings.device)
+        elapsed = seconds_before + time.perf_counter() - t0
         history.append({"epoch": round(epochs, 3), "loss": total / max(seen, 1), "val": m,
-                        "seconds": round(time.perf_counter() - t0, 1)})
+                        "lr": opt.param_groups[0]["lr"], "seconds": round(elapsed, 1)})
         log(f"{name} epoch {epochs:.2f}: loss {total / max(seen, 1):.4f}, val start TA {m['start']['ta']:.2%}"
-            + (f", end TA {m['end']['ta']:.2%}" if m["end"] else "") + f" ({time.perf_counter() - t0:.0f} s)")
+            + (f", end TA {m['end']['ta']:.2%}" if m["end"] else "") + f" ({elapsed:.0f} s)")
         score = m["start"]["ta"] + (m["end"]["ta"] if m["end"] else 0.0)
         if best is None or score > best[0]:
             best = (score, m)
-            best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
+            best_state = {k: v.detach().cpu().clone() for k, v in model.state_dict().items()}
+        if out is not None:
+            _checkpoint(out, name, dataset, settings, model, opt, gen, vocab, spec, best, best_state,
+                        history, epochs, epoch + 1, elapsed)
         if stopped:
             break
+    if best_state is None:
+        raise BadInput(f"epochs must be at least 1, not {settings.epochs}")
     model.load_state_dict(best_state)
     model.eval()
-    return TrainResult(model, vocab, spec, epochs, time.perf_counter() - t0, best[1], history)
+    return TrainResult(model, vocab, spec, epochs, seconds_before + time.perf_counter() - t0, best[1], history)
+
+
+def _checkpoint(out: Path, name: str, dataset: str, settings: TrainSettings, model: torch.nn.Module,
+                opt: torch.optim.Optimizer, gen: torch.Generator, vocab: Vocabulary, spec: ModelSpec,
+                best: tuple, best_state: dict, history: list, epochs: float, epochs_started: int,
+                seconds: float) -> None:
+    """Write the best weights to `out`, then the resume state; each file replaced atomically."""
+    best_model = copy.deepcopy(model).cpu()
+    best_model.load_state_dict(best_state)
+    save(TrainResult(best_model, vocab, spec, epochs, seconds, best[1], history), name, dataset, out, settings)
+    state = {"format": RESUME_FORMAT, "version": VERSION, "model": name, "dataset": dataset,
+             "vocabulary": list(vocab.words), "epochs": epochs, "epochs_started": epochs_started,
+             "seconds": seconds, "history": history, "best_score": best[0], "best_metrics": best[1],
+             "best_state": best_state, "optimizer": opt.state_dict(), "generator": gen.get_state(),
+             "torch_rng": torch.get_rng_state(), "net_config": net_config_of(model),
+             "last_state": {k: v.detach().cpu().clone() for k, v in model.state_dict().items()}}
+    _atomic_save(state, resume_path(out))
+
+
+def resume_progress(out: Path) -> dict:
+    """{"model", "dataset", "epochs", "epochs_started", "seconds"} of the resume state beside `out`."""
+    state = _read_resume(resume_path(out))
+    return {k: state[k] for k in ("model", "dataset", "epochs", "epochs_started", "seconds")}
+
+
+def load_resume(path: Path, name: str, dataset: str, vocab: Vocabulary) -> dict:
+    state = _read_resume(path)
+    if state["model"] != name or state["dataset"] != dataset or tuple(state["vocabulary"]) != tuple(vocab.words):
+        raise BaselineWeightsError(f"{path} is a {state['model']!r} run on {state['dataset']!r} data with its own "
+                                   f"vocabulary; it cannot resume {name!r} on this {dataset} data")
+    return state
+
+
+def _read_resume(path: Path) -> dict:
+    path = Path(path)
+    if not path.is_file():
+        raise BaselineWeightsError(f"{path} not found: nothing to resume; train without --resume first")
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # torch raises many kinds (pickle, zip, EOF); all mean "not ours"
+        raise BaselineWeightsError(f"{path} is not a loadable resume state ({type(e).__name__}); "
+                                   "train again without --resume") from None
+    if not isinstance(state, dict) or state.get("format") != RESUME_FORMAT or state.get("version") != VERSION:
+        raise BaselineWeightsError(f"{path} is not a cardbot baseline resume state ({RESUME_FORMAT} v{VERSION})")
+    return state
 
 
 def save(result: TrainResult, name: str, dataset: str, path: Path, settings: TrainSettings) -> None:
-    import os
-
     ckpt = {"format": FORMAT, "version": VERSION, "model": name, "dataset": dataset, "spec": result.spec.to_dict(),
-            "vocabulary": list(result.vocab.words), "epochs": result.epochs, "seconds": result.seconds,
+            "vocabulary": list(result.vocab.words), "net_config": net_config_of(result.model), "epochs": result.epochs, "seconds": result.seconds,
             "val_metrics": result.val_metrics, "history": result.history, "train_settings":
             {k: (v if v != math.inf else None) for k, v in asdict(settings).items()},
             "state_dict": {k: v.detach().cpu().clone() for k, v in result.model.state_dict().items()}}
+    _atomic_save(ckpt, path)
+
+
+def _atomic_save(obj: dict, path: Path) -> None:
+    """torch.save to a temporary file, then rename: a crash leaves the old file whole."""
+    import os
+
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
-    torch.save(ckpt, tmp)
+    torch.save(obj, tmp)
     os.replace(tmp, path)
 
 
@@ -190,7 +311,7 @@ def load(path: Path) -> tuple[torch.nn.Module, Vocabulary, dict]:
         raise BaselineWeightsError(f"{path} is not a cardbot baseline checkpoint (format {FORMAT} v{VERSION})")
     try:
         spec = ModelSpec.from_dict(ckpt["spec"])
-        model = build(ckpt["model"], spec)
+        model = build(ckpt["model"], spec, ckpt.get("net_config"))
         model.load_state_dict(ckpt["state_dict"])
         vocab = Vocabulary(tuple(ckpt["vocabulary"]))
     except (KeyError, TypeError, ValueError, RuntimeError) as e:
