@@ -44,6 +44,11 @@ class TrainConfig:
     val_samples: int = 3000  # held-out crops from decks not used for training
     seed: int = 0
     threads: int = 1  # torch threads (other jobs share this machine's cores)
+    hard_fraction: float = 0.0  # share of crops made "hard": a spade or club seen at low resolution
+    suit_weight: float = 1.0  # weight of the suit loss (> 1 pushes on spade/club)
+    freeze_bn: bool = False  # fine-tuning: keep BatchNorm's running statistics as they are, so a
+    # harder data mix does not shift the normalisation every other input is read through
+    keep_checkpoints: bool = False  # also keep a copy per evaluation (out.stepN.pt), to select from
 
 
 def random_face_style(rng: np.random.Generator):
@@ -84,6 +89,12 @@ class FaceBank:
                 for si, suit in enumerate(SUITS):
                     strip, four = synthetic_strip(rank, suit, rng, FACE_PX_PER_MM, CARD_MM, STRIP_MM)
                     self.strips.append((strip, ri, si, four))
+        # spades and clubs of the face renderer's decks: the pair the network confuses most, drawn
+        # more often by hard crops (not the synth_index suits: blurred, their shapes taught a
+        # spade->club bias on the tabletop's own cards in development runs)
+        black = {SUITS.index("s"), SUITS.index("c")}
+        n_faces = len(self.styles) * len(RANKS) * len(SUITS)
+        self.black_idx = np.array([k for k, t in enumerate(self.strips[:n_faces]) if t[2] in black])
 
 
 def _background(rng: np.random.Generator, shape: tuple[int, int]) -> np.ndarray:
@@ -107,11 +118,14 @@ def _jittered(points: np.ndarray, rng: np.random.Generator, sigma: float) -> np.
     return points + rng.normal(0, sigma, points.shape)
 
 
-def make_crop(bank: FaceBank, rng: np.random.Generator) -> tuple[np.ndarray, int, int]:
-    """One (H, W, 3) uint8 training crop and its (rank, suit) labels (NONE for no index)."""
-    strip, ri, si, four = bank.strips[int(rng.integers(len(bank.strips)))]
+def make_crop(bank: FaceBank, rng: np.random.Generator, hard: bool = False) -> tuple[np.ndarray, int, int]:
+    """One (H, W, 3) uint8 training crop and its (rank, suit) labels (NONE for no index).
+    hard: a spade or club index at low resolution (1.2-3.0 px/mm), where the two suits differ
+    by a few pixels (what the benchmarks' wrong readings look like)."""
+    pick = int(bank.black_idx[rng.integers(len(bank.black_idx))]) if hard else int(rng.integers(len(bank.strips)))
+    strip, ri, si, four = bank.strips[pick]
     maps = crop_homographies(CARD_MM)
-    u = rng.random()
+    u = rng.random() * (0.72 if hard else 1.0)  # hard crops always show the index
     if u < 0.72:
         corner, sideways = "tl", False
     elif u < 0.88:
@@ -137,7 +151,8 @@ def make_crop(bank: FaceBank, rng: np.random.Generator) -> tuple[np.ndarray, int
                        [x0_mm, reach_h - 3]], np.float64)
 
     # camera: resolution r px/mm, random rotation and a little perspective
-    r = float(np.exp(rng.uniform(np.log(1.1), np.log(4.5))))
+    lo_r, hi_r = (1.2, 3.0) if hard else (1.1, 4.5)
+    r = float(np.exp(rng.uniform(np.log(lo_r), np.log(hi_r))))
     theta = rng.uniform(0, 2 * math.pi)
     c, s = math.cos(theta), math.sin(theta)
     card_to_cam = np.array([[r * c, -r * s, 0], [r * s, r * c, 0], [0, 0, 1.0]])
@@ -194,8 +209,11 @@ def make_crop(bank: FaceBank, rng: np.random.Generator) -> tuple[np.ndarray, int
     return crop, ri, si
 
 
-def make_batch(bank: FaceBank, rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    crops, ranks, suits = zip(*(make_crop(bank, rng) for _ in range(n)))
+def make_batch(bank: FaceBank, rng: np.random.Generator, n: int,
+               hard_fraction: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    # (n,) which crops are hard spade/club examples (no draw when off: older stages repeat exactly)
+    hard = rng.random(n) < hard_fraction if hard_fraction > 0 else np.zeros(n, bool)
+    crops, ranks, suits = zip(*(make_crop(bank, rng, bool(h)) for h in hard))
     return np.stack(crops), np.array(ranks), np.array(suits)
 
 
@@ -217,7 +235,10 @@ def train(out_path: Path, config: TrainConfig, log=print) -> dict:
     val = make_batch(val_bank, val_rng, min(config.val_samples, config.pool))
     log(f"faces drawn ({len(bank.strips)} train, {len(val_bank.strips)} val) in {time.time() - t0:.0f} s")
     rng = np.random.default_rng(config.seed + 1)
-    pool_crops, pool_ranks, pool_suits = make_batch(bank, rng, config.pool)
+    pool_crops, pool_ranks, pool_suits = make_batch(bank, rng, config.pool, config.hard_fraction)
+    # a hard validation set too: spade and club indices at low resolution, from the unseen decks
+    val_hard = make_batch(val_bank, val_rng, min(config.val_samples, config.pool) // 2, 1.0) \
+        if config.hard_fraction > 0 else None
     log(f"pool of {config.pool} crops drawn ({time.time() - t0:.0f} s)")
     model = IndexNet()
     if config.init:
@@ -233,22 +254,31 @@ def train(out_path: Path, config: TrainConfig, log=print) -> dict:
     metrics: dict = {}
     for step in range(1, config.steps + 1):
         fresh = rng.integers(0, config.pool, config.refresh)
-        pool_crops[fresh], pool_ranks[fresh], pool_suits[fresh] = make_batch(bank, rng, config.refresh)
+        pool_crops[fresh], pool_ranks[fresh], pool_suits[fresh] = make_batch(bank, rng, config.refresh,
+                                                                             config.hard_fraction)
         pick = rng.integers(0, config.pool, config.batch)
         x = _tensor_augment(normalise_crops(torch.from_numpy(pool_crops[pick])), rng)
         model.train()
+        if config.freeze_bn:
+            for m in model.modules():
+                if isinstance(m, torch.nn.BatchNorm2d):
+                    m.eval()  # running mean/var fixed; its scale and shift still learn
         rank_logits, suit_logits = model(x)
-        loss = F.cross_entropy(rank_logits, torch.from_numpy(pool_ranks[pick])) + F.cross_entropy(
-            suit_logits, torch.from_numpy(pool_suits[pick]))
+        loss = F.cross_entropy(rank_logits, torch.from_numpy(pool_ranks[pick])) + config.suit_weight * \
+            F.cross_entropy(suit_logits, torch.from_numpy(pool_suits[pick]))
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
         sched.step()
         if step % 250 == 0 or step == config.steps:
             metrics = evaluate(model, val)
+            if val_hard is not None:
+                metrics["hard_card_acc"] = evaluate(model, val_hard)["index_card_acc"]
             log(f"step {step}/{config.steps} loss {loss.item():.3f} val {json.dumps(metrics)} "
                 f"({time.time() - t0:.0f} s)")
             _save(model, out_path, config, metrics, step, time.time() - t0)
+            if config.keep_checkpoints:
+                _save(model, out_path.with_suffix(f".step{step}.pt"), config, metrics, step, time.time() - t0)
     return metrics
 
 
