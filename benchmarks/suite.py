@@ -154,6 +154,8 @@ def main() -> int:
                 continue
             print(f"{e.name}: running", flush=True)
             meta = run_entry(e, results, args.quick, args.timeout)
+            # read again before writing: another suite run (other entries) may have finished meanwhile
+            index = json.loads(index_path.read_text(encoding="utf-8")) if index_path.is_file() else {}
             index[e.name] = meta
             index_path.write_text(json.dumps(index, indent=1) + "\n", encoding="utf-8")
             print(f"{e.name}: {'ok' if meta['returncode'] == 0 else 'FAILED'} in {meta['seconds']} s", flush=True)
