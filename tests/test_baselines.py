@@ -334,3 +334,16 @@ def test_a_lang_unet_checkpoint_keeps_its_own_config(synth_batch, tmp_path):
     assert T.evaluate(model, data) == T.evaluate(small, data)
     with pytest.raises(T.BaselineWeightsError, match="only for lang-unet"):
         T.build("lstm", spec, meta["net_config"])
+
+
+def test_a_damaged_or_foreign_file_is_refused_with_what_to_do(tmp_path):
+
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"not a torch file")
+    with pytest.raises(T.BaselineWeightsError, match="not a loadable checkpoint .*retrain it"):
+        T.load(bad)
+    torch.save({"format": "something-else"}, tmp_path / "other.pt")
+    with pytest.raises(T.BaselineWeightsError, match="not a cardbot baseline checkpoint"):
+        T.load(tmp_path / "other.pt")
+    with pytest.raises(T.BaselineWeightsError, match="not found; train one"):
+        T.load(tmp_path / "missing.pt")

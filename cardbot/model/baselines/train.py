@@ -265,17 +265,22 @@ def load_resume(path: Path, name: str, dataset: str, vocab: Vocabulary) -> dict:
 
 
 def _read_resume(path: Path) -> dict:
+    return _read(path, RESUME_FORMAT, "resume state", ": nothing to resume; train without --resume first",
+                 "train again without --resume")
+
+
+def _read(path: Path, fmt: str, what: str, missing: str, fix: str) -> dict:
+    """A torch file of ours (format fmt, this VERSION), or BaselineWeightsError saying what to do."""
     path = Path(path)
     if not path.is_file():
-        raise BaselineWeightsError(f"{path} not found: nothing to resume; train without --resume first")
+        raise BaselineWeightsError(f"{path} not found{missing}")
     try:
-        state = torch.load(path, map_location="cpu", weights_only=True)
+        obj = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as e:  # torch raises many kinds (pickle, zip, EOF); all mean "not ours"
-        raise BaselineWeightsError(f"{path} is not a loadable resume state ({type(e).__name__}); "
-                                   "train again without --resume") from None
-    if not isinstance(state, dict) or state.get("format") != RESUME_FORMAT or state.get("version") != VERSION:
-        raise BaselineWeightsError(f"{path} is not a cardbot baseline resume state ({RESUME_FORMAT} v{VERSION})")
-    return state
+        raise BaselineWeightsError(f"{path} is not a loadable {what} ({type(e).__name__}); {fix}") from None
+    if not isinstance(obj, dict) or obj.get("format") != fmt or obj.get("version") != VERSION:
+        raise BaselineWeightsError(f"{path} is not a cardbot baseline {what} (format {fmt} v{VERSION})")
+    return obj
 
 
 def save(result: TrainResult, name: str, dataset: str, path: Path, settings: TrainSettings) -> None:
@@ -300,15 +305,7 @@ def _atomic_save(obj: dict, path: Path) -> None:
 
 def load(path: Path) -> tuple[torch.nn.Module, Vocabulary, dict]:
     """(model in eval mode, vocabulary, the file's other fields)."""
-    path = Path(path)
-    if not path.is_file():
-        raise BaselineWeightsError(f"{path} not found; train one with `cardbot train baseline MODEL DATASET`")
-    try:
-        ckpt = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:  # torch raises many kinds (pickle, zip, EOF); all mean "not ours"
-        raise BaselineWeightsError(f"{path} is not a loadable weights file ({type(e).__name__}); retrain it") from None
-    if not isinstance(ckpt, dict) or ckpt.get("format") != FORMAT or ckpt.get("version") != VERSION:
-        raise BaselineWeightsError(f"{path} is not a cardbot baseline checkpoint (format {FORMAT} v{VERSION})")
+    ckpt = _read(path, FORMAT, "checkpoint", "; train one with `cardbot train baseline MODEL DATASET`", "retrain it")
     try:
         spec = ModelSpec.from_dict(ckpt["spec"])
         model = build(ckpt["model"], spec, ckpt.get("net_config"))
