@@ -337,7 +337,6 @@ def test_a_lang_unet_checkpoint_keeps_its_own_config(synth_batch, tmp_path):
 
 
 def test_a_damaged_or_foreign_file_is_refused_with_what_to_do(tmp_path):
-
     bad = tmp_path / "bad.pt"
     bad.write_bytes(b"not a torch file")
     with pytest.raises(T.BaselineWeightsError, match="not a loadable checkpoint .*retrain it"):
