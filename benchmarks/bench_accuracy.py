@@ -23,7 +23,8 @@ sys.path.insert(0, str(ROOT))
 
 HELDOUT_N = 2000
 PAPER = {"blocks": "Table I, Blocks test: Lang-UNet 97.00 % start / 60.07 % end TA; best rows 98.51 % start and "
-                   "66.85 % end (LSTM-Attn-NoGround)"}
+                   "66.85 % end (LSTM-Attn-NoGround)",
+         "synthetic": "Table I, synthetic test: Lang-UNet 95.99 % start TA (issue target >= 97 %)"}
 
 
 def _fmt(m: dict | None) -> str:
@@ -69,17 +70,40 @@ def main() -> None:
         row("cards model", cards_w, "Blocks dev, block read as card", lambda ld: blocks_examples_for(ld, dev_path))
     synth_w = weights_dir() / "synthetic-lang-unet.pt"
     if synth_w.is_file():
-        rows.append(("synthetic model", synth_w.name, "see benchmarks/results/table1.md", "-", "-", "-", 0.0))
+        rows.append(_synthetic_row(synth_w, limit))
     lines = ["# Model accuracy", "",
              f"Command: `python benchmarks/bench_accuracy.py{' --quick' if args.quick else ''}`", "",
              f"Machine: {platform.machine()}, {os.cpu_count()} CPUs, torch {torch.__version__}, 1 thread.", "",
              "| model | weights | data | lines | start TA | end TA | s |", "|---|---|---|---|---|---|---|"]
     lines += [f"| {a} | `{b}` | {c} | {d} | {e} | {f} | {g:.1f} |" for a, b, c, d, e, f, g in rows]
-    lines += ["", "Paper: " + PAPER["blocks"] + ". Issue targets: Blocks test start >= 98.6 %, end >= 67 %; cards "
+    lines += ["", "Paper: " + PAPER["blocks"] + "; " + PAPER["synthetic"] + ". Issue targets: Blocks test start >= 98.6 %, end >= 67 %; cards "
               "held-out start >= 99 %, end >= 95 %; cards model on Blocks dev within 3 points of the Blocks model."]
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text("\n".join(lines) + "\n", encoding="utf-8")
     print("\n".join(lines))
+
+
+def _synthetic_row(weights: Path, limit: int | None) -> tuple:
+    """The synthetic Lang-UNet on the test split of the seed-0 dataset it was trained with
+    (`cardbot data synthetic --seed 0`, made here into a temporary folder: deterministic per seed);
+    --quick makes a small set with another seed (123) instead: fresh scenes from the same generator."""
+    import tempfile
+
+    from cardbot.data.synthetic import PAPER_SPLIT, write_dataset
+    from cardbot.model.baselines import train as T
+    from cardbot.model.baselines.data import encode, load_split
+
+    from cardbot.model.baselines import ModelSpec
+
+    model, vocab, meta = T.load(weights)
+    with tempfile.TemporaryDirectory() as tmp:
+        write_dataset(Path(tmp), total=1500 if limit else sum(PAPER_SPLIT), seed=123 if limit else 0)
+        examples = load_split("synthetic", Path(tmp), "test")[:limit]
+    data, _ = encode(examples, vocab, ModelSpec.from_dict(meta["spec"]).n_identities)
+    t0 = time.perf_counter()
+    m = T.evaluate(model, data)
+    what = "synthetic test split, " + ("seed 123 (a small fresh set)" if limit else "seed 0 (the split it is judged on)")
+    return ("synthetic model", weights.name, what, len(examples), _fmt(m["start"]), "-", time.perf_counter() - t0)
 
 
 if __name__ == "__main__":
