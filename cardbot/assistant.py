@@ -103,12 +103,13 @@ class Place:
     target_px: tuple[float, float]
     mass: float
     aligned_mm: float = 0.0  # how far the model's own point was from the layout spot used (0: not aligned)
+    by_anchor: bool = False  # the model's anchor end (cards' positions plus a step), not its end map, placed it
 
     def to_json(self) -> dict:
         return {"target_board": [round(v, 4) for v in self.target_board],
                 "target_mm": [round(v, 2) for v in self.target_mm],
                 "target_px": [round(v, 2) for v in self.target_px], "mass": round(self.mass, 4),
-                "aligned_mm": round(self.aligned_mm, 2)}
+                "aligned_mm": round(self.aligned_mm, 2), "by_anchor": self.by_anchor}
 
 
 @dataclass(frozen=True)
@@ -304,7 +305,8 @@ class Assistant:
             target_mm, aligned = ip.align_place(spot.target_mm, centers, choice.index, self.calibration.pitch_mm)
         board = tuple(float(v) for v in ip.board_positions(np.array([target_mm]), self.calibration.pitch_mm)[0])
         px = self.calibration.table_to_px(np.array([target_mm]))[0]
-        return pick, Place(board, target_mm, (float(px[0]), float(px[1])), spot.mass, aligned)
+        return pick, Place(board, target_mm, (float(px[0]), float(px[1])), spot.mass, aligned,
+                           by_anchor=out.end_mass is not None)
 
     def plan(self, pick: Pick, place: Place, detections: tuple, instruction: str) -> Plan:
         cal = self.calibration

@@ -258,3 +258,16 @@ def test_the_readme_first_command_prints_a_plan(home):
                        timeout=120, env={**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parent.parent)})
     assert p.returncode == 0, p.stdout[-1500:] + p.stderr[-1500:]
     assert "plan:" in p.stdout and "dry run" in p.stdout and "refused" not in p.stdout
+
+
+@needs_weights
+def test_the_readme_instruction_lands_one_pitch_above_the_ten(home):
+    """The README's deal: the card model reads the place off the ten of spades with its anchor end,
+    so the jack goes exactly one card pitch (88 mm card + 10 mm gap) above the ten, level with it."""
+    r = run("say", "put the jack of clubs above the ten of spades", "--json")
+    assert r.exit_code == 0, r.output
+    obj = json.loads(r.stdout.strip().splitlines()[-1])
+    ten = next(d for d in obj["detections"] if d["card"] == "10s")
+    assert obj["pick"]["card"] == "Jc" and obj["place"]["by_anchor"] is True
+    dx, dy = (t - c for t, c in zip(obj["place"]["target_mm"], ten["center_mm"]))
+    assert abs(dx) < 2.0 and abs(dy - 98.0) < 2.0, (dx, dy)
