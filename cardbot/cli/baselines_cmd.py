@@ -12,7 +12,7 @@ import typer
 from ..errors import BadInput
 from .common import err, out
 
-SYNTHETIC_WEIGHTS = "synthetic-lang-unet.pt"  # shipped in weights/, trained by /work/runs/synthetic
+SYNTHETIC_WEIGHTS = "synthetic-lang-unet.pt"  # shipped in weights/; how it was trained: weights/SYNTHETIC.md
 
 
 def add_train(train_app: typer.Typer) -> None:
