@@ -20,6 +20,7 @@ import torch
 from ...errors import BadInput, CardbotError
 from ...evaluate import point_metrics
 from ...language import Vocabulary
+from ..checkpoint import save_checkpoint
 from . import MODELS
 from .common import Batch, ModelSpec
 from .data import build_vocab, encode, load_split, spec_for
@@ -247,7 +248,7 @@ def _checkpoint(out: Path, name: str, dataset: str, settings: TrainSettings, mod
              "best_state": best_state, "optimizer": opt.state_dict(), "generator": gen.get_state(),
              "torch_rng": torch.get_rng_state(), "net_config": net_config_of(model),
              "last_state": {k: v.detach().cpu().clone() for k, v in model.state_dict().items()}}
-    _atomic_save(state, resume_path(out))
+    save_checkpoint(state, resume_path(out))  # atomic: a crash leaves the old file whole
 
 
 def resume_progress(out: Path) -> dict:
@@ -289,18 +290,7 @@ def save(result: TrainResult, name: str, dataset: str, path: Path, settings: Tra
             "val_metrics": result.val_metrics, "history": result.history, "train_settings":
             {k: (v if v != math.inf else None) for k, v in asdict(settings).items()},
             "state_dict": {k: v.detach().cpu().clone() for k, v in result.model.state_dict().items()}}
-    _atomic_save(ckpt, path)
-
-
-def _atomic_save(obj: dict, path: Path) -> None:
-    """torch.save to a temporary file, then rename: a crash leaves the old file whole."""
-    import os
-
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(obj, tmp)
-    os.replace(tmp, path)
+    save_checkpoint(ckpt, path)
 
 
 def load(path: Path) -> tuple[torch.nn.Module, Vocabulary, dict]:
