@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -67,9 +68,10 @@ class AssistantConfig:
 class Reading:
     """The instruction as the model will see it."""
     text: str  # as typed (whitespace tidied)
-    read_as: str  # after card words became model words ("card 7" -> "block 7")
+    read_as: str  # after card words became model words ("card 7" -> "block 7") and typos were repaired
     tokens: tuple[str, ...]
     unknown: tuple[str, ...]  # words the model does not know (read as <unk>)
+    repaired: tuple[tuple[str, str], ...] = ()  # (typed, read as): typos one edit from a known word
 
 
 @dataclass(frozen=True)
@@ -153,6 +155,7 @@ class SayResult:
             "read_as": self.reading.read_as if self.reading else None,
             "tokens": list(self.reading.tokens) if self.reading else [],
             "unknown_words": list(self.reading.unknown) if self.reading else [],
+            "repaired_words": [list(p) for p in self.reading.repaired] if self.reading else [],
             "detections": [d.to_json() for d in self.detections],
             "pick": self.pick.to_json() if self.pick else None,
             "place": self.place.to_json() if self.place else None,
@@ -271,12 +274,16 @@ class Assistant:
 
     def read(self, instruction: str) -> Reading:
         from .language import tokenize
+        from .language.spelling import repair
 
         text = ip.check_instruction(instruction)
-        read_as = ip.adapt_instruction(text, self.encoding, self.loaded.vocab)
-        tokens = tuple(t.text for t in tokenize(read_as))
-        _, unknown = self.loaded.vocab.encode(list(tokens))
-        return Reading(text, read_as, tokens, tuple(unknown))
+        vocab = self.loaded.vocab
+        read_as = ip.adapt_instruction(text, self.encoding, vocab)
+        tokens, repaired = repair([t.text for t in tokenize(read_as)], vocab)
+        for typed, meant in dict(repaired).items():  # the tokeniser lower-cases: match any case
+            read_as = re.sub(rf"(?<![A-Za-z]){typed}(?![A-Za-z])", meant, read_as, flags=re.IGNORECASE)
+        unknown = tuple(w for w in tokens if w not in vocab)
+        return Reading(text, read_as, tuple(tokens), unknown, tuple(repaired))
 
     def predict(self, reading: Reading, detections: tuple) -> ModelOutput:
         from .model.grid import SceneObject

@@ -68,11 +68,13 @@ def evaluate_encoded(model: LangUNet, data) -> dict:
             "end": point_metrics(end[has_end], data.end[has_end]).to_dict()}
 
 
-def evaluate_examples(model: LangUNet, vocab: Vocabulary, examples: Sequence[Example]) -> tuple[dict, list[str]]:
-    """Metrics dict {"n", "start": {...}, "end": {...}} and the words the vocabulary lacked."""
+def evaluate_examples(model: LangUNet, vocab: Vocabulary, examples: Sequence[Example],
+                      repair: bool = True) -> tuple[dict, list[str]]:
+    """Metrics dict {"n", "start": {...}, "end": {...}} and the words the vocabulary lacked.
+    `repair`: read typos as `say` does (language/spelling.py); False reads them as <unk>."""
     from .training.encode import encode
 
-    data, unknown = encode(examples, vocab, model.config.n_identities)
+    data, unknown = encode(examples, vocab, model.config.n_identities, repair=repair)
     return evaluate_encoded(model, data), unknown
 
 

@@ -36,6 +36,7 @@ def blocks(
     file: Annotated[Path, typer.Argument(help="A file in the Blocks format (.json.gz).")],
     weights: Annotated[Optional[Path], typer.Option("--weights", help="Checkpoint (default: the shipped one).")] = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print JSON for scripts.")] = False,
+    no_repair: Annotated[bool, typer.Option("--no-repair", help="Read typos as <unk> (the paper's tokenisation) instead of repairing them as `say` does.")] = False,
 ) -> None:
     """Start/end MSE, tolerable accuracy (|dx|, |dy| < 0.05) and mean distance in block lengths."""
     from ..evaluate import blocks_examples_for, evaluate_examples
@@ -47,7 +48,7 @@ def blocks(
     path = resolve_weights(weights, settings_of(ctx).weights)
     loaded = load_model(path)
     examples = blocks_examples_for(loaded, file)  # a card model reads "block" as "card"
-    metrics, unknown = evaluate_examples(loaded.model, loaded.vocab, examples)
+    metrics, unknown = evaluate_examples(loaded.model, loaded.vocab, examples, repair=not no_repair)
     _report(metrics, unknown, as_json, f"{file.name}: {metrics['n']} instructions ({path.name})")
 
 
@@ -57,6 +58,7 @@ def scenes(
     file: Annotated[Path, typer.Argument(help="A JSON-lines scene file (cardbot/data/scenes.py), e.g. from `cardbot data cards`.")],
     weights: Annotated[Optional[Path], typer.Option("--weights", help="Checkpoint (default: the shipped card model, else the Blocks one).")] = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print JSON for scripts.")] = False,
+    no_repair: Annotated[bool, typer.Option("--no-repair", help="Read typos as <unk> (the paper's tokenisation) instead of repairing them as `say` does.")] = False,
 ) -> None:
     """The same metrics on card scenes; refusal lines are skipped, selections score the start only."""
     from ..data.scenes import SceneFileError, read_scenes
@@ -74,7 +76,7 @@ def scenes(
         raise SceneFileError(f"{file}: every line is a refusal line; nothing to score (give lines with a start)")
     if skipped:
         err.print(f"skipped {skipped} refusal line(s): they have no start or end to score")
-    metrics, unknown = evaluate_examples(loaded.model, loaded.vocab, examples)
+    metrics, unknown = evaluate_examples(loaded.model, loaded.vocab, examples, repair=not no_repair)
     _report(metrics, unknown, as_json, f"{file.name}: {metrics['n']} instructions ({path.name})")
 
 

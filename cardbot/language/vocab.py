@@ -38,8 +38,13 @@ class Vocabulary:
     def id(self, word: str) -> int:
         return self._index.get(word, 1)
 
-    def encode(self, words: Sequence[str]) -> tuple[list[int], list[str]]:
-        """Ids for the words, and the words that were not known (they become <unk>)."""
+    def encode(self, words: Sequence[str], repair: bool = False) -> tuple[list[int], list[str]]:
+        """Ids for the words, and the words that were not known (they become <unk>). `repair`:
+        a typo one edit from a known word reads as that word (see spelling.py)."""
+        if repair:
+            from .spelling import repair as fix
+
+            words = fix(words, self)[0]
         ids = [self._index.get(w, 1) for w in words]
         unknown = [w for w, i in zip(words, ids) if i == 1]
         return ids, unknown

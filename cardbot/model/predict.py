@@ -31,7 +31,7 @@ class Prediction:
 @torch.no_grad()
 def predict(loaded: LoadedModel, instruction: str, objects: Sequence[SceneObject]) -> Prediction:
     words = [t.text for t in tokenize(instruction)] or ["<unk>"]
-    ids, unknown = loaded.vocab.encode(words)
+    ids, unknown = loaded.vocab.encode(words, repair=True)  # typos read as `say` reads them
     tokens = torch.tensor([ids], dtype=torch.long)  # (1, T)
     mask = torch.ones_like(tokens, dtype=torch.bool)  # (1, T)
     model = loaded.model

@@ -97,7 +97,7 @@ def predict(loaded: LoadedModel, instruction: str, objects: Sequence[SceneObject
         return Prediction(p.start_board, p.end_board, p.tokens, p.unknown, p.attention.numpy(),
                           p.heat_start.numpy(), p.heat_end.numpy(), p.end_mass)
     words = [t.text for t in tokenize(instruction)] or ["<unk>"]
-    ids, unknown = loaded.vocab.encode(words)
+    ids, unknown = loaded.vocab.encode(words, repair=True)  # typos read as `say` reads them
     c = loaded.model.config
     x, s, f = rasterise_np(c.grid(), objects, c.n_identities)
     out = loaded.model.net(np.asarray(ids, dtype=np.int64), x, s, f)

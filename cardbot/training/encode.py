@@ -34,15 +34,17 @@ class EncodedSet:
                           None if self.augmentable is None else self.augmentable[idx])
 
 
-def encode_tokens(texts: Sequence[str], vocab: Vocabulary) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, list[str]]:
-    """(tokens (N, T), mask (N, T), refs (N, T), unknown words) for sentences."""
+def encode_tokens(texts: Sequence[str], vocab: Vocabulary,
+                  repair: bool = False) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, list[str]]:
+    """(tokens (N, T), mask (N, T), refs (N, T), unknown words) for sentences; `repair`: typos
+    one edit from a known word are read as that word (language/spelling.py), as `say` reads them."""
     toks = [tokenize(t) for t in texts]
     t_max = max(1, max(len(t) for t in toks))
     ids = torch.zeros(len(toks), t_max, dtype=torch.long)
     refs = torch.zeros(len(toks), t_max, dtype=torch.bool)
     unknown: list[str] = []
     for i, sent in enumerate(toks):
-        row, unk = vocab.encode([t.text for t in sent])
+        row, unk = vocab.encode([t.text for t in sent], repair=repair)
         unknown += unk
         ids[i, : len(row)] = torch.tensor(row, dtype=torch.long)
         refs[i, : len(row)] = torch.tensor([t.is_reference for t in sent], dtype=torch.bool)
@@ -53,10 +55,10 @@ def encode_tokens(texts: Sequence[str], vocab: Vocabulary) -> tuple[torch.Tensor
 
 
 def encode(examples: Sequence[Example], vocab: Vocabulary, n_identities: int,
-           augmentable: Sequence[bool] | None = None) -> tuple[EncodedSet, list[str]]:
+           augmentable: Sequence[bool] | None = None, repair: bool = False) -> tuple[EncodedSet, list[str]]:
     """`augmentable` (one per example, default all): which examples the augmenter may change;
     generated card scenes are not (their sentences use words the mirror tables do not know)."""
-    tokens, mask, refs, unknown = encode_tokens([e.instruction for e in examples], vocab)
+    tokens, mask, refs, unknown = encode_tokens([e.instruction for e in examples], vocab, repair)
     scene = scene_tensors([e.objects for e in examples], n_identities)
     start = torch.tensor([e.start_board for e in examples], dtype=torch.float32)
     has_end = torch.tensor([e.end_board is not None for e in examples])
