@@ -7,6 +7,8 @@ Rows: the Blocks model on the Blocks dev split (the test split is held back); th
 phrasings (`cardbot data cards` held-out split, seed 0, new scenes) and on the Blocks dev split read
 as cards; the synthetic Lang-UNet (weights/synthetic-lang-unet.pt, when shipped) on the synthetic
 test split it is judged on. TA: |dx| and |dy| < 0.05 board units. --quick: 64 lines per row.
+Then the cards model's TA by kind: how the card to move is described (start) and what the target
+is (end), on the held-out phrasings and on dev (training phrasings, new scenes: seed 0's dev split).
 """
 
 from __future__ import annotations
@@ -68,6 +70,7 @@ def main() -> None:
         row("cards model", cards_w, f"cards held-out phrasings ({len(records)} lines)",
             lambda ld: model_examples(ld, records)[0])
         row("cards model", cards_w, "Blocks dev, block read as card", lambda ld: blocks_examples_for(ld, dev_path))
+        kinds = _by_kind(cards_w, {"held-out": records, "dev": make_records(limit or HELDOUT_N, seed=0, split="dev")})
     synth_w = weights_dir() / "synthetic-lang-unet.pt"
     if synth_w.is_file():
         rows.append(_synthetic_row(synth_w, limit))
@@ -76,11 +79,42 @@ def main() -> None:
              f"Machine: {platform.machine()}, {os.cpu_count()} CPUs, torch {torch.__version__}, 1 thread.", "",
              "| model | weights | data | lines | start TA | end TA | s |", "|---|---|---|---|---|---|---|"]
     lines += [f"| {a} | `{b}` | {c} | {d} | {e} | {f} | {g:.1f} |" for a, b, c, d, e, f, g in rows]
+    if cards_w.is_file():
+        lines += ["", "## Cards model by kind", "", "Start: how the card to move is described; end: the target's kind "
+                  "(rel/x: beside a card described as x). TA % (lines).", ""] + kinds
     lines += ["", "Paper: " + PAPER["blocks"] + "; " + PAPER["synthetic"] + ". Issue targets: Blocks test start >= 98.6 %, end >= 67 %; cards "
               "held-out start >= 99 %, end >= 95 %; cards model on Blocks dev within 3 points of the Blocks model."]
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text("\n".join(lines) + "\n", encoding="utf-8")
     print("\n".join(lines))
+
+
+def _by_kind(weights: Path, sets: dict) -> list[str]:
+    """Markdown tables of start and end TA by kind, one column per set of card records."""
+    from cardbot.evaluate import model_examples, ta_by_group
+    from cardbot.model.checkpoint import load_model
+
+    loaded = load_model(weights)
+    tables: dict[str, dict[str, dict]] = {"start": {}, "end": {}}
+    for name, records in sets.items():
+        records = [r for r in records if r.refuse is None]
+        examples = model_examples(loaded, records)[0]
+        intents = [r.extra.get("intent", {}) for r in records]
+        start_kind = [i.get("card", {}).get("kind", "?") for i in intents]
+        end_kind = [i.get("target", {}).get("kind", "?") + ("/" + i["target"]["anchor"]["kind"]
+                                                            if "anchor" in i.get("target", {}) else "") for i in intents]
+        by_start, by_end = ta_by_group(loaded.model, loaded.vocab, examples, start_kind, end_kind)
+        tables["start"][name], tables["end"][name] = by_start, by_end
+    out: list[str] = []
+    for side, per_set in tables.items():
+        names = list(per_set)
+        kinds = sorted({k for d in per_set.values() for k in d}, key=lambda k: -sum(d.get(k, (0, 0))[0] for d in per_set.values()))
+        out += [f"| {side} kind | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
+        for k in kinds:
+            cells = [f"{100 * r / n:.1f} ({n})" if n else "-" for n, r in (per_set[s].get(k, (0, 0)) for s in names)]
+            out.append(f"| {k} | " + " | ".join(cells) + " |")
+        out.append("")
+    return out[:-1]
 
 
 def _synthetic_row(weights: Path, limit: int | None) -> tuple:

@@ -78,6 +78,27 @@ def evaluate_examples(model: LangUNet, vocab: Vocabulary, examples: Sequence[Exa
     return evaluate_encoded(model, data), unknown
 
 
+def ta_by_group(model: LangUNet, vocab: Vocabulary, examples: Sequence[Example], start_groups: Sequence[str],
+                end_groups: Sequence[str], tolerance: float = 0.05) -> tuple[dict, dict]:
+    """TA per group: ({start group: (n, right)}, {end group: (n, right)}), one group name per
+    example for its start and one for its end (examples without an end are not counted there)."""
+    from .training.encode import encode
+
+    data, _ = encode(examples, vocab, model.config.n_identities, repair=True)
+    start, end = predict_encoded(model, data)
+    ok_start = ((start - data.start).abs() < tolerance).all(1).tolist()  # (N,)
+    ok_end = ((end - data.end).abs() < tolerance).all(1).tolist()
+    by_start: dict[str, tuple[int, int]] = {}
+    by_end: dict[str, tuple[int, int]] = {}
+    for k, has_end in enumerate(data.has_end.tolist()):
+        n, right = by_start.get(start_groups[k], (0, 0))
+        by_start[start_groups[k]] = (n + 1, right + int(ok_start[k]))
+        if has_end:
+            n, right = by_end.get(end_groups[k], (0, 0))
+            by_end[end_groups[k]] = (n + 1, right + int(ok_end[k]))
+    return by_start, by_end
+
+
 def metrics_json(metrics: dict) -> dict:
     """The metrics for printing as JSON: an end with no labelled lines (NaN) is null."""
     end = metrics["end"]

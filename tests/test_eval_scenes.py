@@ -185,3 +185,20 @@ def test_default_weights_for_scenes_are_the_card_model_when_shipped(tmp_path, mo
     assert eval_cmd.resolve_weights(None, "", eval_cmd.DEFAULT_CARDS_WEIGHTS).name == "cardbot-lang-unet.pt"
     assert eval_cmd.resolve_weights(None, "").name == "blocks-lang-unet.pt"  # eval blocks keeps the Blocks model
     assert eval_cmd.resolve_weights(tmp_path / "w.pt", "") == tmp_path / "w.pt"
+
+
+def test_ta_by_group_adds_up_to_the_line_by_line_ta(card_model):
+    from cardbot.evaluate import model_examples, ta_by_group
+    from cardbot.model.checkpoint import load_model
+
+    weights, _ = card_model
+    records = make_records(60, 5, "heldout")
+    loaded = load_model(weights)
+    examples, _ = model_examples(loaded, records)
+    start_kind = [r.extra["intent"]["card"]["kind"] for r in records]
+    by_start, by_end = ta_by_group(loaded.model, loaded.vocab, examples, start_kind, ["all"] * len(records))
+    hand = _by_hand(weights, records)
+    assert sum(n for n, _ in by_start.values()) == 60 and len(by_start) >= 3
+    assert sum(r for _, r in by_start.values()) / 60 == pytest.approx(hand["start"])
+    n_end, right_end = by_end["all"]
+    assert n_end == sum(e.end_board is not None for e in examples) and right_end / n_end == pytest.approx(hand["end"])
