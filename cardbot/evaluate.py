@@ -102,7 +102,7 @@ def ta_by_group(model: LangUNet, vocab: Vocabulary, examples: Sequence[Example],
 def metrics_json(metrics: dict) -> dict:
     """The metrics for printing as JSON: an end with no labelled lines (NaN) is null."""
     end = metrics["end"]
-    has_end = end["ta"] == end["ta"]  # NaN when no line had an end
+    has_end = end is not None and end["ta"] == end["ta"]  # NaN when no line had an end
     return {**metrics, "end": end if has_end else None}
 
 

@@ -3,7 +3,6 @@ baseline DATASET FILE`: the models of Table I by name (see cardbot/model/baselin
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Annotated, Optional
 
@@ -11,6 +10,7 @@ import typer
 
 from ..errors import BadInput
 from .common import err, out
+from .eval_cmd import show_metrics
 
 SYNTHETIC_WEIGHTS = "synthetic-lang-unet.pt"  # shipped in weights/; how it was trained: weights/SYNTHETIC.md
 
@@ -66,8 +66,9 @@ def _device(name: str) -> str:
     return name
 
 
-def score_file(dataset: str, file: Path, weights: Optional[Path], model: Optional[str]) -> dict:
-    """Metrics of a model (trained weights, or an untrained Center/Random) on a labelled file."""
+def score_file(dataset: str, file: Path, weights: Optional[Path], model: Optional[str]) -> tuple[dict, list[str]]:
+    """(metrics, words the vocabulary lacked) of a model (trained weights, or an untrained
+    Center/Random) on a labelled file."""
     import torch
 
     from ..model.baselines.data import build_vocab, encode, spec_for, synthetic_examples
@@ -97,25 +98,7 @@ def score_file(dataset: str, file: Path, weights: Optional[Path], model: Optiona
     else:
         raise BadInput("give --weights W (a trained checkpoint) or --model center|random")
     data, unknown = encode(examples, vocab, net.spec.n_identities)
-    if unknown:
-        err.print(f"{len(unknown)} unknown word(s) became <unk>: {', '.join(sorted(set(unknown))[:12])}")
-    return evaluate(net, data)
-
-
-def _show(metrics: dict, title: str, as_json: bool) -> None:
-    if as_json:
-        print(json.dumps(metrics))
-        return
-    from rich.table import Table
-
-    table = Table(title=title)
-    for col in ("point", "MSE", "TA", "mean dist (blocks)"):
-        table.add_column(col)
-    for point in ("start", "end"):
-        m = metrics[point]
-        if m is not None:
-            table.add_row(point, f"{m['mse']:.4f}", f"{m['ta']:.2%}", f"{m['mean_blocks']:.3f}")
-    out.print(table)
+    return evaluate(net, data), unknown
 
 
 def add_eval(eval_app: typer.Typer) -> None:
@@ -134,8 +117,9 @@ def add_eval(eval_app: typer.Typer) -> None:
             from ..paths import weights_dir
 
             weights = weights_dir() / SYNTHETIC_WEIGHTS  # the shipped Lang-UNet (weights/SYNTHETIC.md)
-        metrics = score_file("synthetic", file, weights, model)
-        _show(metrics, f"{file.name}: {metrics['n']} instructions ({weights.name if weights else model})", as_json)
+        metrics, unknown = score_file("synthetic", file, weights, model)
+        show_metrics(metrics, unknown, as_json,
+                     f"{file.name}: {metrics['n']} instructions ({weights.name if weights else model})")
 
     @eval_app.command("baseline")
     def baseline(
@@ -146,5 +130,5 @@ def add_eval(eval_app: typer.Typer) -> None:
         as_json: Annotated[bool, typer.Option("--json", help="Print JSON for scripts.")] = False,
     ) -> None:
         """Any model of Table I on a labelled file of either dataset."""
-        metrics = score_file(dataset, file, weights, model)
-        _show(metrics, f"{file.name}: {metrics['n']} instructions ({model})", as_json)
+        metrics, unknown = score_file(dataset, file, weights, model)
+        show_metrics(metrics, unknown, as_json, f"{file.name}: {metrics['n']} instructions ({model})")

@@ -49,7 +49,7 @@ def blocks(
     loaded = load_model(path)
     examples = blocks_examples_for(loaded, file)  # a card model reads "block" as "card"
     metrics, unknown = evaluate_examples(loaded.model, loaded.vocab, examples, repair=not no_repair)
-    _report(metrics, unknown, as_json, f"{file.name}: {metrics['n']} instructions ({path.name})")
+    show_metrics(metrics, unknown, as_json, f"{file.name}: {metrics['n']} instructions ({path.name})")
 
 
 @eval_app.command("scenes")
@@ -77,10 +77,11 @@ def scenes(
     if skipped:
         err.print(f"skipped {skipped} refusal line(s): they have no start or end to score")
     metrics, unknown = evaluate_examples(loaded.model, loaded.vocab, examples, repair=not no_repair)
-    _report(metrics, unknown, as_json, f"{file.name}: {metrics['n']} instructions ({path.name})")
+    show_metrics(metrics, unknown, as_json, f"{file.name}: {metrics['n']} instructions ({path.name})")
 
 
-def _report(metrics: dict, unknown: list[str], as_json: bool, title: str) -> None:
+def show_metrics(metrics: dict, unknown: list[str], as_json: bool, title: str) -> None:
+    """The unknown words (stderr), then the metrics as JSON or a table; an end no line has is '-'."""
     from rich.table import Table
 
     from ..evaluate import metrics_json
