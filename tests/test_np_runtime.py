@@ -71,9 +71,9 @@ def _compare(loaded_torch, loaded_np, texts, scenes) -> None:
 
         t = predict_torch(loaded_torch, text, objs)
         n = predict(loaded_np, text, objs)
-        np.testing.assert_allclose(t.heat_start.numpy(), n.heat_start, atol=2e-5)
-        np.testing.assert_allclose(t.heat_end.numpy(), n.heat_end, atol=2e-5)
-        np.testing.assert_allclose(t.attention.numpy(), n.attention, atol=2e-5)
+        np.testing.assert_allclose(t.heat_start, n.heat_start, atol=2e-5)
+        np.testing.assert_allclose(t.heat_end, n.heat_end, atol=2e-5)
+        np.testing.assert_allclose(t.attention, n.attention, atol=2e-5)
         np.testing.assert_allclose(t.start_board, n.start_board, atol=1e-4)
         np.testing.assert_allclose(t.end_board, n.end_board, atol=1e-4)
 

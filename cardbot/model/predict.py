@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Sequence
 
 import torch
@@ -11,21 +10,9 @@ from ..language import tokenize
 from .checkpoint import LoadedModel
 from .grid import SceneObject, rasterise, scene_tensors
 
-from .runtime import head_names  # where it lives: naming the heads needs no torch
+from .runtime import Prediction, head_names  # where they live: neither needs torch
 
 __all__ = ["Prediction", "head_names", "predict"]
-
-
-@dataclass(frozen=True)
-class Prediction:
-    start_board: tuple[float, float]
-    end_board: tuple[float, float]
-    tokens: tuple[str, ...]  # as the model saw them (numbers as digits)
-    unknown: tuple[str, ...]  # words the vocabulary lacks (read as <unk>)
-    attention: torch.Tensor  # (heads, T) per token, rows sum to 1
-    heat_start: torch.Tensor  # (H, W) probabilities, row 0 = top of the board
-    heat_end: torch.Tensor  # (H, W)
-    end_mass: float | None = None  # end_anchor models: the anchor end's probability when it was used
 
 
 @torch.no_grad()
@@ -41,4 +28,4 @@ def predict(loaded: LoadedModel, instruction: str, objects: Sequence[SceneObject
     if out.anchor is not None and float(out.anchor.gate_logit[0]) > 0:
         mass = float(out.anchor.confidence[0])
     return Prediction(tuple(out.start[0].tolist()), tuple(out.end[0].tolist()), tuple(words), tuple(unknown),
-                      out.attention[0], out.heat_start[0], out.heat_end[0], mass)
+                      out.attention[0].numpy(), out.heat_start[0].numpy(), out.heat_end[0].numpy(), mass)

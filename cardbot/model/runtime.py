@@ -30,6 +30,7 @@ def head_names(n_heads: int) -> tuple[str, ...]:
 
 @dataclass(frozen=True)
 class Prediction:
+    """What the network says about one instruction on one scene (numpy, from either network)."""
     start_board: tuple[float, float]
     end_board: tuple[float, float]
     tokens: tuple[str, ...]  # as the model saw them (numbers as digits)
@@ -93,9 +94,7 @@ def predict(loaded: LoadedModel, instruction: str, objects: Sequence[SceneObject
     if not isinstance(loaded.model, NumpyModel):
         from .predict import predict as predict_torch
 
-        p = predict_torch(loaded, instruction, objects)
-        return Prediction(p.start_board, p.end_board, p.tokens, p.unknown, p.attention.numpy(),
-                          p.heat_start.numpy(), p.heat_end.numpy(), p.end_mass)
+        return predict_torch(loaded, instruction, objects)
     words = [t.text for t in tokenize(instruction)] or ["<unk>"]
     ids, unknown = loaded.vocab.encode(words, repair=True)  # typos read as `say` reads them
     c = loaded.model.config
