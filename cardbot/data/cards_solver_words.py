@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import re
 
+from ..language.spelling import one_edit
+
 NUMBER_WORDS = {"two": "2", "three": "3", "four": "4", "five": "5", "six": "6", "seven": "7", "eight": "8",
                 "nine": "9", "ten": "10"}
 FACE_WORDS = {"ace": "A", "jack": "J", "queen": "Q", "king": "K"}
@@ -63,15 +65,11 @@ _WORDS_OF_GRAMMAR = (set(NUMBER_WORDS) | set(FACE_WORDS) | set(PLURALS) | set(SU
     "great", "would", "mind", "possible", "me", "leftwards", "rightwards"})
 LEXICON = frozenset(_WORDS_OF_GRAMMAR)
 _CODE = re.compile(r"^(10|[2-9]|[jqk])([cdhs])$")
-_ALPHA = "abcdefghijklmnopqrstuvwxyz"
 
 
 def _near_words(word: str) -> set[str]:
     """Lexicon words one edit (drop, swap, change, insert a letter) away from word."""
-    splits = [(word[:i], word[i:]) for i in range(len(word) + 1)]
-    cand = ({a + b[1:] for a, b in splits if b} | {a + b[1] + b[0] + b[2:] for a, b in splits if len(b) > 1}
-            | {a + c + b[1:] for a, b in splits if b for c in _ALPHA} | {a + c + b for a, b in splits for c in _ALPHA})
-    return cand & LEXICON
+    return one_edit(word) & LEXICON
 
 
 def normalise(text: str) -> list[str]:

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..language.spelling import one_edit
 from . import cards_phrases as P
 from .cards_world import Intent, Ref, Target
 
@@ -218,16 +219,6 @@ def lexicon() -> frozenset[str]:
 
 
 LEXICON = lexicon()
-_ALPHABET = "abcdefghijklmnopqrstuvwxyz"
-
-
-def _edits1(word: str) -> set[str]:
-    splits = [(word[:i], word[i:]) for i in range(len(word) + 1)]
-    return ({a + b[1:] for a, b in splits if b} | {a + b[1] + b[0] + b[2:] for a, b in splits if len(b) > 1}
-            | {a + ch + b[1:] for a, b in splits if b for ch in _ALPHABET}
-            | {a + ch + b for a, b in splits for ch in _ALPHABET})
-
-
 def typo(word: str, rng) -> str | None:
     """A swap, drop or doubled letter inside `word` that can be undone unambiguously; None if none."""
     for _ in range(6):
@@ -235,7 +226,7 @@ def typo(word: str, rng) -> str | None:
         kind = rng.integers(3)
         bad = (word[:i] + word[i + 1] + word[i] + word[i + 2:] if kind == 0 else
                word[:i] + word[i + 1:] if kind == 1 else word[:i] + word[i] + word[i:])
-        if bad != word and bad not in LEXICON and (_edits1(bad) & LEXICON) == {word}:
+        if bad != word and bad not in LEXICON and (one_edit(bad) & LEXICON) == {word}:
             return bad
     return None
 
