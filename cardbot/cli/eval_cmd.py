@@ -11,6 +11,8 @@ import typer
 from .common import err, new_app, out, settings_of
 
 eval_app = new_app("Score a model on labelled data.")
+NoRepairOpt = Annotated[bool, typer.Option("--no-repair", help="Read typos as <unk> (the paper's tokenisation) "
+                                           "instead of repairing them as `say` does.")]
 
 DEFAULT_BLOCKS_WEIGHTS = "blocks-lang-unet.pt"
 DEFAULT_CARDS_WEIGHTS = "cardbot-lang-unet.pt"
@@ -36,20 +38,13 @@ def blocks(
     file: Annotated[Path, typer.Argument(help="A file in the Blocks format (.json.gz).")],
     weights: Annotated[Optional[Path], typer.Option("--weights", help="Checkpoint (default: the shipped one).")] = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print JSON for scripts.")] = False,
-    no_repair: Annotated[bool, typer.Option("--no-repair", help="Read typos as <unk> (the paper's tokenisation) instead of repairing them as `say` does.")] = False,
+    no_repair: NoRepairOpt = False,
 ) -> None:
     """Start/end MSE, tolerable accuracy (|dx|, |dy| < 0.05) and mean distance in block lengths."""
-    from ..evaluate import blocks_examples_for, evaluate_examples
-    from ..model.checkpoint import load_model
+    from ..evaluate import blocks_examples_for
 
-    import torch
-
-    torch.set_num_threads(1)
     path = resolve_weights(weights, settings_of(ctx).weights)
-    loaded = load_model(path)
-    examples = blocks_examples_for(loaded, file)  # a card model reads "block" as "card"
-    metrics, unknown = evaluate_examples(loaded.model, loaded.vocab, examples, repair=not no_repair)
-    show_metrics(metrics, unknown, as_json, f"{file.name}: {metrics['n']} instructions ({path.name})")
+    _score(path, lambda loaded: blocks_examples_for(loaded, file), file, as_json, no_repair)  # "block" -> "card" for a card model
 
 
 @eval_app.command("scenes")
@@ -58,24 +53,36 @@ def scenes(
     file: Annotated[Path, typer.Argument(help="A JSON-lines scene file (cardbot/data/scenes.py), e.g. from `cardbot data cards`.")],
     weights: Annotated[Optional[Path], typer.Option("--weights", help="Checkpoint (default: the shipped card model, else the Blocks one).")] = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print JSON for scripts.")] = False,
-    no_repair: Annotated[bool, typer.Option("--no-repair", help="Read typos as <unk> (the paper's tokenisation) instead of repairing them as `say` does.")] = False,
+    no_repair: NoRepairOpt = False,
 ) -> None:
     """The same metrics on card scenes; refusal lines are skipped, selections score the start only."""
     from ..data.scenes import SceneFileError, read_scenes
-    from ..evaluate import evaluate_examples, model_examples
-    from ..model.checkpoint import load_model
+    from ..evaluate import model_examples
 
+    records = read_scenes(file)  # SceneFileError (file:line: what is wrong) before any model loads
+
+    def examples_of(loaded):
+        examples, skipped = model_examples(loaded, records)
+        if not examples:
+            raise SceneFileError(f"{file}: every line is a refusal line; nothing to score (give lines with a start)")
+        if skipped:
+            err.print(f"skipped {skipped} refusal line(s): they have no start or end to score")
+        return examples
+
+    path = resolve_weights(weights, settings_of(ctx).weights, DEFAULT_CARDS_WEIGHTS)
+    _score(path, examples_of, file, as_json, no_repair)
+
+
+def _score(path: Path, examples_of, file: Path, as_json: bool, no_repair: bool) -> None:
+    """Load the checkpoint, make its examples (examples_of(loaded)), score and print them."""
     import torch
 
+    from ..evaluate import evaluate_examples
+    from ..model.checkpoint import load_model
+
     torch.set_num_threads(1)
-    records = read_scenes(file)  # SceneFileError (file:line: what is wrong) before any model loads
-    path = resolve_weights(weights, settings_of(ctx).weights, DEFAULT_CARDS_WEIGHTS)
     loaded = load_model(path)
-    examples, skipped = model_examples(loaded, records)
-    if not examples:
-        raise SceneFileError(f"{file}: every line is a refusal line; nothing to score (give lines with a start)")
-    if skipped:
-        err.print(f"skipped {skipped} refusal line(s): they have no start or end to score")
+    examples = examples_of(loaded)
     metrics, unknown = evaluate_examples(loaded.model, loaded.vocab, examples, repair=not no_repair)
     show_metrics(metrics, unknown, as_json, f"{file.name}: {metrics['n']} instructions ({path.name})")
 
