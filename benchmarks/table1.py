@@ -91,6 +91,8 @@ def run_cell(name: str, dataset: str, data_dir: Path, eval_split: str, args, wei
         resume = False
     elif not resume and not path.is_file() and not smoke and args.shipped and shipped.is_file():
         path = shipped
+        if _is_project_model(shipped):
+            return _project_model_cell(name, dataset, shipped, data_dir, eval_split)
     if path.is_file() and not resume and not args.retrain:
         model, vocab, meta = T.load(path)
         model.to(args.device)
@@ -114,6 +116,28 @@ def run_cell(name: str, dataset: str, data_dir: Path, eval_split: str, args, wei
     budget = None if smoke or not getattr(model, "trainable", True) else BUDGET_S[dataset].get(name)
     return {"model": name, "dataset": dataset, "eval_split": eval_split, "metrics": metrics,
             "budget_s": budget, "start_by_template": by_template, **info}
+
+
+def _is_project_model(path: Path) -> bool:
+    """weights/blocks-lang-unet.pt is the assistant's own Blocks model (a cardbot-lang-unet
+    checkpoint, weights/README.md), not a baseline checkpoint: the Blocks Lang-UNet row is it."""
+    from cardbot.model.checkpoint import FORMAT, read_checkpoint
+
+    return read_checkpoint(path).get("format") == FORMAT
+
+
+def _project_model_cell(name: str, dataset: str, path: Path, data_dir: Path, eval_split: str) -> dict:
+    """Score the shipped project model as the paper scores it (plain tokenisation, no typo repair)."""
+    from cardbot.data.blocks import split_path
+    from cardbot.evaluate import blocks_examples_for, evaluate_examples, metrics_json
+    from cardbot.model.checkpoint import load_model
+
+    loaded = load_model(path)
+    examples = blocks_examples_for(loaded, split_path(data_dir, eval_split))
+    metrics = metrics_json(evaluate_examples(loaded.model, loaded.vocab, examples, repair=False)[0])
+    return {"model": name, "dataset": dataset, "eval_split": eval_split, "metrics": metrics, "budget_s": None,
+            "start_by_template": None, "epochs": float(loaded.meta.get("epoch", 0)),
+            "seconds": float(loaded.meta.get("train_seconds", 0.0)), "loaded": str(path)}
 
 
 def _probe_spec(dataset: str):
