@@ -77,6 +77,8 @@ def main() -> None:
     lines = ["# Model accuracy", "",
              f"Command: `python benchmarks/bench_accuracy.py{' --quick' if args.quick else ''}`", "",
              f"Machine: {platform.machine()}, {os.cpu_count()} CPUs, torch {torch.__version__}, 1 thread.", "",
+             "Instructions are read as `cardbot say` reads them: a typo one edit from a known word is repaired "
+             "(cardbot/language/spelling.py). `cardbot eval ... --no-repair` scores the paper's plain tokenisation.", "",
              "| model | weights | data | lines | start TA | end TA | s |", "|---|---|---|---|---|---|---|"]
     lines += [f"| {a} | `{b}` | {c} | {d} | {e} | {f} | {g:.1f} |" for a, b, c, d, e, f, g in rows]
     if cards_w.is_file():
