@@ -7,9 +7,10 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from . import npfast
 from .outline import MIN_AREA_FRAC, CardQuad, FrameContext
-from .quad_fit import order_clockwise, touches_border
-from .size_prior import rect_corners, to_image, to_table
+from .quad_fit import contour_areas, order_clockwise, touches_border
+from .size_prior import inverse, rect_corners, to_image, to_table
 
 def court_candidates(ctx: FrameContext) -> list[CardQuad]:
     """Cards seen through a large hole in the face mask: a court picture (centred on the card
@@ -19,11 +20,10 @@ def court_candidates(ctx: FrameContext) -> list[CardQuad]:
     wmm, hmm = ctx.card_size_mm
     holes = ctx.filled & ~ctx.face
     contours, _ = cv2.findContours(holes, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
-    h_inv = np.linalg.inv(ctx.h_img_to_table)
+    h_inv = inverse(ctx.h_img_to_table)
     out = []
-    for c in contours:
-        if cv2.contourArea(c) < 0.3 * MIN_AREA_FRAC * ctx.work_size[0] * ctx.work_size[1]:
-            continue
+    big = contour_areas(contours) >= 0.3 * MIN_AREA_FRAC * ctx.work_size[0] * ctx.work_size[1]
+    for c in (contours[i] for i in np.flatnonzero(big)):
         pts = to_table(ctx.h_img_to_table, c.reshape(-1, 2).astype(np.float64) / ctx.scale)
         (cx, cy), (ru, rv), theta = cv2.minAreaRect(pts.astype(np.float32))
         short, long_ = sorted((ru, rv))
@@ -62,11 +62,11 @@ def _edge_direction_mm(hole: np.ndarray, ctx: FrameContext, h_inv: np.ndarray) -
     inside = np.zeros(patch.shape, np.uint8)
     cv2.drawContours(inside, [hole - [x0, y0]], -1, 255, thickness=cv2.FILLED)
     mag[cv2.dilate(inside, np.ones((5, 5), np.uint8)) > 0] = 0
-    strong = mag > max(20.0, float(np.percentile(mag, 85)))
+    strong = mag > max(20.0, float(npfast.percentile(mag, 85)))
     if strong.sum() < 20:
         return None
     ang = np.degrees(np.arctan2(gy[strong], gx[strong])) % 90.0
-    hist, _ = np.histogram(ang, bins=45, range=(0, 90), weights=mag[strong])
+    hist = npfast.histogram(ang, 45, 0, 90, mag[strong])  # (np.histogram's counts, exactly)
     hist = hist + 0.5 * (np.roll(hist, 1) + np.roll(hist, -1))
     a_img = np.radians((np.argmax(hist) + 0.5) * 2.0)
     # carry the image direction onto the table at the hole's centre

@@ -137,7 +137,12 @@ def _overlapping(quads: list[CardQuad]) -> list[list[int]]:
     (either may be on top)."""
     polys = [q.corners_px.astype(np.float32) for q in quads]
     areas = [cv2.contourArea(p) for p in polys]
-    return [[j for j in range(len(quads)) if j != i
+    if not polys:
+        return []
+    lo = np.array([p.min(axis=0) for p in polys])  # (Q, 2) bounding boxes: outlines whose boxes
+    hi = np.array([p.max(axis=0) for p in polys])  # are apart share nothing (no need to intersect)
+    apart = ((lo[:, None] > hi[None]) | (hi[:, None] < lo[None])).any(axis=2)  # (Q, Q)
+    return [[j for j in range(len(quads)) if j != i and not apart[i, j]
              and cv2.intersectConvexConvex(polys[i], polys[j])[0] > 0.02 * areas[i]] for i in range(len(quads))]
 
 
@@ -200,7 +205,7 @@ def detect(image_bgr: np.ndarray, image_to_table=None, *,
     which = [_visible_corners(uprights[i], [quads[j].corners_px for j in touching[i]], card_size_mm) if occ
              else CORNERS[:1] for i, occ in enumerate(occluded)]
     crops = [corner_crops(image, c, card_size_mm, w) for c, w in zip(uprights, which)]
-    readings = _read(ident, crops, min_confidence)
+    readings, probs = _read(ident, crops, min_confidence, keep_probs=True)
     # the outlines that seemed to cover an index may be rough guesses: where the rest read
     # nothing, read every corner after all
     blind = [i for i, r in enumerate(readings) if r.card == UNKNOWN and which[i] != CORNERS and occluded[i]]
@@ -211,13 +216,14 @@ def detect(image_bgr: np.ndarray, image_to_table=None, *,
                 readings[i], which[i] = r, CORNERS
     unsure = [i for i, r in enumerate(readings) if not occluded[i] and r.confidence < SURE]
     if unsure:
+        # the first corner's probabilities are kept: only the opposite corner is new work
         more = [corner_crops(image, uprights[i], card_size_mm, CORNERS[1:2]) for i in unsure]
-        for i, extra in zip(unsure, more):
-            crops[i] = np.concatenate([crops[i], extra])
+        _, extra = _read(ident, more, min_confidence, keep_probs=True)
+        for i, (rank_p, suit_p) in zip(unsure, extra):
+            first_rank, first_suit = probs[i]
+            readings[i] = _pool(np.concatenate([first_rank, rank_p]), np.concatenate([first_suit, suit_p]),
+                                min_confidence)
             which[i] = CORNERS[:2]
-        again = _read(ident, [crops[i] for i in unsure], min_confidence)
-        for i, r in zip(unsure, again):
-            readings[i] = r
     # an almost square outline (a stretched photo, a steep view) may have its long side
     # wrong: where no index was seen, read the card turned by 90 degrees too
     retry = [i for i, r in enumerate(readings) if r.index_seen < 0.5]
@@ -265,15 +271,18 @@ def upright_corners_turned(corners: np.ndarray) -> np.ndarray:
     return q[_OPPOSITE] if top_mid[1] > bottom_mid[1] else q
 
 
-def _read(ident: Identifier, crops: list[np.ndarray], min_confidence: float) -> list:
+def _read(ident: Identifier, crops: list[np.ndarray], min_confidence: float, keep_probs: bool = False):
+    """One reading per card from its corner crops (K, H, W, 3), all cards in one forward pass;
+    with keep_probs, also each card's (rank (K, 14), suit (K, 5)) probabilities."""
     if not crops:
-        return []
+        return ([], []) if keep_probs else []
     rank_p, suit_p = ident.probabilities(np.concatenate(crops))
-    out, k = [], 0
+    out, probs, k = [], [], 0
     for c in crops:
-        out.append(_pool(rank_p[k:k + len(c)], suit_p[k:k + len(c)], min_confidence))
+        probs.append((rank_p[k:k + len(c)], suit_p[k:k + len(c)]))
+        out.append(_pool(*probs[-1], min_confidence))
         k += len(c)
-    return out
+    return (out, probs) if keep_probs else out
 
 
 def _pool(rank_p: np.ndarray, suit_p: np.ndarray, min_confidence: float):

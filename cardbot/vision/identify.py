@@ -25,6 +25,10 @@ CROP_PX_PER_MM = 2.0  # resolution of the crops the network sees
 CROP_W_MM, CROP_H_MM = 14.0, 28.0  # region of the card (from its corner) that holds the index
 DEFAULT_WEIGHTS = PROJECT_ROOT / "weights" / "card-identifier.pt"
 CORNERS = ("tl", "br", "tr", "bl")  # crop order; tr and bl only matter for four-index decks
+# torch: each batch size up to this is run once at load. The first forward of a batch size costs
+# about 2 ms more CPU (oneDNN builds its kernels per input shape), which a running detector would
+# otherwise pay again and again as the number of cards on the table changes.
+WARM_BATCHES = 24
 
 
 @dataclass(frozen=True)
@@ -38,13 +42,21 @@ class CardReading:
 
 def crop_homographies(size_mm: tuple[float, float]) -> dict[str, np.ndarray]:
     """3x3 maps from crop pixels to card mm (x right, y down on the upright card), per corner."""
+    return dict(_crop_homographies(tuple(float(v) for v in size_mm)))  # the arrays are read-only
+
+
+@lru_cache(maxsize=8)
+def _crop_homographies(size_mm: tuple[float, float]) -> dict[str, np.ndarray]:
     w, h = size_mm
     s = 1.0 / CROP_PX_PER_MM
     # pixel centres at integers: crop pixel (j, i) covers card mm [j s, (j+1) s] from the corner
     tl = np.array([[s, 0, s / 2], [0, s, s / 2], [0, 0, 1]])
     rot = np.array([[-1, 0, w], [0, -1, h], [0, 0, 1.0]])  # the card turned 180 degrees
     tr = np.array([[1, 0, w - CROP_W_MM], [0, 1, 0], [0, 0, 1.0]]) @ tl
-    return {"tl": tl, "br": rot @ tl, "tr": tr, "bl": rot @ tr}
+    maps = {"tl": tl, "br": rot @ tl, "tr": tr, "bl": rot @ tr}
+    for m in maps.values():
+        m.setflags(write=False)  # shared by every call (cached)
+    return maps
 
 
 def card_to_image(corners_px: np.ndarray, size_mm: tuple[float, float]) -> np.ndarray:
@@ -111,6 +123,9 @@ class Identifier:
                                          f"({type(e).__name__}: {e}); retrain with `cardbot train identifier`") from None
         self.meta = ckpt.get("meta", {})
         self.fast = fused_for_inference(self.model)  # what probabilities() runs
+        cfg = self.model.config
+        for n in range(1, WARM_BATCHES + 1):  # the same path as real crops (memory layout too)
+            self.probabilities(np.zeros((n, cfg.crop_h_px, cfg.crop_w_px, 3), np.uint8))
 
     def probabilities(self, crops_bgr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(N, H, W, 3) uint8 crops -> (rank probs (N, 14), suit probs (N, 5)), last = none."""

@@ -15,7 +15,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from .size_prior import rect_corners, to_image, to_table
+from .size_prior import inverse, rect_corners, to_image, to_table
 
 SIDE_POINTS = 12  # samples per side when scoring a proposal
 SIDE_OK = 0.55  # share of a side's samples on an edge for the side to count as seen
@@ -32,12 +32,14 @@ def overlaps(q: np.ndarray, others: list[np.ndarray], share: float) -> bool:
 
 
 def line_proposals(gray_work: np.ndarray, filled_face: np.ndarray, scale: float, h_img_to_table: np.ndarray,
-                   size_mm: tuple[float, float], known_px: list[np.ndarray]) -> list[tuple]:
+                   size_mm: tuple[float, float], known_px: list[np.ndarray],
+                   blur: np.ndarray | None = None) -> list[tuple]:
     """[(coarse card quad (4, 2) in full-res image px, whether only two sides back it)], best
     first, for cards not in known_px.
 
     gray_work, filled_face: (h, w) uint8 working-scale grey image and face mask (holes filled);
-    scale: working / full px; known_px: outlines already found (full-res px)."""
+    scale: working / full px; known_px: outlines already found (full-res px); blur: gray_work
+    after a 3x3 Gaussian, when the caller has it (segment.grey_blur_of)."""
     h, w = gray_work.shape
     wmm, hmm = size_mm
     known_mask = np.zeros((h, w), np.uint8)
@@ -48,7 +50,8 @@ def line_proposals(gray_work: np.ndarray, filled_face: np.ndarray, scale: float,
     card_px = _card_area_px(h_img_to_table, scale, (w, h), size_mm)
     if cv2.countNonZero(left) < 0.3 * card_px:
         return []  # (the early returns below too: nothing to propose)
-    blur = cv2.GaussianBlur(gray_work, (3, 3), 0)
+    if blur is None:
+        blur = cv2.GaussianBlur(gray_work, (3, 3), 0)
     edges = cv2.Canny(blur, 10, 30, L2gradient=True)
     edges &= cv2.dilate(left, np.ones((9, 9), np.uint8))
     min_len = max(10, int(0.45 * np.sqrt(card_px / (hmm / wmm))))  # about half a short side
@@ -61,7 +64,7 @@ def line_proposals(gray_work: np.ndarray, filled_face: np.ndarray, scale: float,
     rects = _proposals_mm(segs, h_img_to_table, size_mm)
     if not len(rects):
         return []
-    quads = to_image(np.linalg.inv(h_img_to_table), rects.reshape(-1, 2)).reshape(-1, 4, 2)  # full px
+    quads = to_image(inverse(h_img_to_table), rects.reshape(-1, 2)).reshape(-1, 4, 2)  # full px
     gx = cv2.Sobel(blur, cv2.CV_32F, 1, 0, ksize=3)
     gy = cv2.Sobel(blur, cv2.CV_32F, 0, 1, ksize=3)
     resp = _side_response(quads * scale, gx, gy)  # (P, 4, m)
@@ -82,13 +85,15 @@ def line_proposals(gray_work: np.ndarray, filled_face: np.ndarray, scale: float,
     # proposals is the card is left to the refinement (a wrong one may score well coarsely)
     kept: list[np.ndarray] = []
     known = [q.astype(np.float32) for q in known_px]
+    known_box = np.array([np.r_[o.min(axis=0), o.max(axis=0)] for o in known]).reshape(-1, 4)  # (K, 4)
     copies: list[np.ndarray] = []
-    for i in order:
-        if not good[i]:
-            continue
+    for i in order[good[order]]:  # (the same order, without visiting the rest)
         q = quads[i].astype(np.float32)
         area = abs(cv2.contourArea(q))
-        if any(cv2.intersectConvexConvex(q, o)[0] > 0.3 * area for o in known):
+        # outlines whose bounding boxes are apart share no area: intersect only the others
+        lo, hi = q.min(axis=0), q.max(axis=0)
+        near = np.flatnonzero(~((known_box[:, :2] > hi) | (known_box[:, 2:] < lo)).any(axis=1))
+        if any(cv2.intersectConvexConvex(q, known[k])[0] > 0.3 * area for k in near):
             continue
         if any(cv2.intersectConvexConvex(q, o)[0] > 0.8 * area for o in copies):
             continue
@@ -102,7 +107,7 @@ def _card_area_px(h_img_to_table, scale, work_wh, size_mm) -> float:
     w, h = work_wh
     c = to_table(h_img_to_table, np.array([[w / 2 / scale, h / 2 / scale]]))[0]
     rect = rect_corners(c, np.array([1.0, 0.0]), np.array([0.0, 1.0]), size_mm[0] / 2, size_mm[1] / 2)
-    return abs(cv2.contourArea((to_image(np.linalg.inv(h_img_to_table), rect) * scale).astype(np.float32)))
+    return abs(cv2.contourArea((to_image(inverse(h_img_to_table), rect) * scale).astype(np.float32)))
 
 
 def _proposals_mm(segs_px: np.ndarray, h_img_to_table: np.ndarray, size_mm) -> np.ndarray:
@@ -142,26 +147,33 @@ def _side_response(quads_w: np.ndarray, gx: np.ndarray, gy: np.ndarray) -> np.nd
     flip = np.sign(((centre - mid) * nrm).sum(-1, keepdims=True))  # point the normals inward
     nrm = nrm * np.where(flip == 0, 1.0, flip)
     t = np.linspace(0.12, 0.88, SIDE_POINTS)  # (m,)
-    pts = a[:, :, None, :] + t[None, None, :, None] * d[:, :, None, :]  # (P, 4, m, 2)
+    # the samples' u and v apart (contiguous maps for remap; the same sums as on (P, 4, m, 2))
+    pu = a[:, :, None, 0] + t * d[:, :, None, 0]  # (P, 4, m)
+    pv = a[:, :, None, 1] + t * d[:, :, None, 1]
+    nu, nv = nrm[..., 0].reshape(-1, 1), nrm[..., 1].reshape(-1, 1)  # (P*4, 1)
     best = np.full((p, 4, SIDE_POINTS), -np.inf, np.float32)
     for off in (-1.5, 0.0, 1.5):  # a little slack across the side (coarse geometry)
-        q = (pts + off * nrm[:, :, None, :]).reshape(-1, SIDE_POINTS, 2).astype(np.float32)  # (P*4, m, 2)
-        sx, sy = sample_bilinear(gx, q), sample_bilinear(gy, q)  # (P*4, m)
-        nn = nrm.reshape(-1, 1, 2)  # (P*4, 1, 2)
-        resp = (sx * nn[..., 0] + sy * nn[..., 1]).reshape(p, 4, SIDE_POINTS)
+        qu = (pu + off * nrm[:, :, None, 0]).astype(np.float32).reshape(-1, SIDE_POINTS)  # (P*4, m)
+        qv = (pv + off * nrm[:, :, None, 1]).astype(np.float32).reshape(-1, SIDE_POINTS)
+        sx, sy = _remap_rows(gx, qu, qv), _remap_rows(gy, qu, qv)  # (P*4, m)
+        resp = (sx * nu + sy * nv).reshape(p, 4, SIDE_POINTS)
         best = np.maximum(best, resp)
     return best
 
 
-def sample_bilinear(img: np.ndarray, pts: np.ndarray) -> np.ndarray:
-    """img sampled at pts (R, C, 2) float32 (x, y) -> (R, C), bilinear, edges replicated; in
-    blocks of rows, as cv2.remap takes maps of fewer than 32767 rows."""
-    out = np.empty(pts.shape[:2], np.float32 if img.dtype == np.float32 else img.dtype)
-    for r0 in range(0, len(pts), 32000):
-        blk = pts[r0:r0 + 32000]
-        out[r0:r0 + len(blk)] = cv2.remap(img, blk[..., 0], blk[..., 1], cv2.INTER_LINEAR,
-                                          borderMode=cv2.BORDER_REPLICATE)
+def _remap_rows(img: np.ndarray, map_u: np.ndarray, map_v: np.ndarray) -> np.ndarray:
+    """img sampled bilinearly at (map_u, map_v) (R, C) float32, edges replicated, in blocks
+    of rows (cv2.remap takes maps of fewer than 32767 rows)."""
+    out = np.empty(map_u.shape, np.float32 if img.dtype == np.float32 else img.dtype)
+    for r0 in range(0, len(out), 32000):
+        out[r0:r0 + 32000] = cv2.remap(img, map_u[r0:r0 + 32000], map_v[r0:r0 + 32000], cv2.INTER_LINEAR,
+                                       borderMode=cv2.BORDER_REPLICATE)
     return out
+
+
+def sample_bilinear(img: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    """img sampled at pts (R, C, 2) float32 (x, y) -> (R, C), bilinear, edges replicated."""
+    return _remap_rows(img, np.ascontiguousarray(pts[..., 0]), np.ascontiguousarray(pts[..., 1]))
 
 
 def _face_share(quads_w: np.ndarray, face: np.ndarray) -> np.ndarray:

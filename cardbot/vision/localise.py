@@ -27,9 +27,9 @@ from .court_candidates import court_candidates
 from .line_hypotheses import line_proposals, overlaps
 from .outline import (GOOD_FILL, MAX_AREA_FRAC, MIN_AREA_FRAC, WORK_LONG_SIDE_PX, CardQuad, FrameContext,
                       angles_ok, same_place)
-from .quad_fit import order_clockwise, poly_area, refine_quad, touches_border
+from .quad_fit import contour_areas, order_clockwise, poly_area, refine_quad, touches_border
 from .region_candidates import region_candidates
-from .segment import light_chroma, region_masks, white_cast
+from .segment import grey_blur_of, light_chroma, region_masks, white_cast
 from .snap import judge, snap_all
 
 __all__ = ["CardQuad", "find_card_quads", "order_clockwise", "refine_quad"]
@@ -45,9 +45,9 @@ def _dedupe(quads: list, merge_near: bool = False) -> list:
         limit = 1.6 * float(np.median(whole))
         keep = [i for i, q in enumerate(quads) if q.fill >= GOOD_FILL or areas[i] <= limit]
         quads, areas = [quads[i] for i in keep], areas[keep]
-    boxes = np.array([[q.corners_px[:, 0].min(), q.corners_px[:, 1].min(),
-                       q.corners_px[:, 0].max(), q.corners_px[:, 1].max()] for q in quads])
-    centres = np.array([q.corners_px.mean(axis=0) for q in quads])
+    corners = np.array([q.corners_px for q in quads], np.float64)  # (Q, 4, 2)
+    boxes = np.concatenate([corners.min(axis=1), corners.max(axis=1)], axis=1)  # (Q, 4) u0, v0, u1, v1
+    centres = corners.mean(axis=1)  # (Q, 2)
     order = sorted(range(len(quads)), key=lambda i: -(quads[i].fill + 0.5 * quads[i].edge_support))
     kept: list[int] = []
     for i in order:
@@ -84,8 +84,9 @@ def find_card_quads(image_bgr: np.ndarray, h_img_to_table: np.ndarray | None = N
     sh, sw = small.shape[:2]
     lab = light_chroma(small)  # (sh, sw, 2)
     cast = white_cast(lab)
-    face, filled, masks = region_masks(lab, cast)
-    ctx = FrameContext(scale, (sw, sh), (w, h), face, filled, small, lab, cast, h_img_to_table, card_size_mm)
+    blur = grey_blur_of(lab)
+    face, filled, masks = region_masks(lab, cast, blur)
+    ctx = FrameContext(scale, (sw, sh), (w, h), face, filled, small, lab, cast, h_img_to_table, card_size_mm, blur)
     coarse: list[CardQuad] = []
     seen: list[tuple] = []  # (bounding box, area) of the regions already looked at
     for mask in masks:
@@ -93,12 +94,11 @@ def find_card_quads(image_bgr: np.ndarray, h_img_to_table: np.ndarray | None = N
         contours, hier = cv2.findContours(mask, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
         if hier is None:
             continue
-        for cnt, hh in zip(contours, hier[0]):
-            if hh[3] >= 0:
-                continue
-            area = cv2.contourArea(cnt)
-            if area < MIN_AREA_FRAC * sh * sw or area > MAX_AREA_FRAC * sh * sw:
-                continue  # (what region_candidates would refuse first)
+        areas = contour_areas(contours)  # (N,) all at once: most are specks of table texture
+        # outer boundaries only, of a card's size (what region_candidates would refuse first)
+        sized = (hier[0][:, 3] < 0) & (areas >= MIN_AREA_FRAC * sh * sw) & (areas <= MAX_AREA_FRAC * sh * sw)
+        for i in np.flatnonzero(sized):
+            cnt, area = contours[i], float(areas[i])
             # the masks mostly agree: a region another mask gave already adds nothing
             x, y, bw, bh = cv2.boundingRect(cnt)
             if any(abs(x - b[0]) <= 1 and abs(y - b[1]) <= 1 and abs(bw - b[2]) <= 1 and abs(bh - b[3]) <= 1
@@ -140,7 +140,7 @@ def _line_cards(found: list[CardQuad], gray: np.ndarray, ctx: FrameContext) -> l
     out: list[CardQuad] = []
     props = [CardQuad(order_clockwise(quad), 0.9, touches_border(quad, w, h, 1.0), 0.0, "line2" if two else "line")
              for quad, two in line_proposals(ctx.lab[:, :, 0], ctx.filled, ctx.scale, ctx.h_img_to_table,
-                                        ctx.card_size_mm, [q.corners_px for q in strong])]
+                                        ctx.card_size_mm, [q.corners_px for q in strong], blur=ctx.grey_blur)]
     for q, snap in zip(props, snap_all(props, gray, ctx)):
         r = judge(q, *snap, ctx)
         if r is None or not angles_ok(r.corners_px):

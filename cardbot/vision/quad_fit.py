@@ -4,6 +4,7 @@ a quad's sides onto sub-pixel image edges."""
 from __future__ import annotations
 
 import itertools
+import math
 
 import cv2
 import numpy as np
@@ -11,6 +12,22 @@ import numpy as np
 
 def poly_area(pts: np.ndarray) -> float:
     return float(abs(cv2.contourArea(pts.astype(np.float32))))
+
+
+def contour_areas(contours) -> np.ndarray:
+    """(N,) float64: cv2.contourArea of every integer contour (K, 1, 2) of a list, in one pass
+    (the shoelace sums of integer points are exact, so the values are the same; one call per
+    contour costs more than the sum itself on a textured frame's thousands of specks)."""
+    if not len(contours):
+        return np.zeros(0)
+    lens = np.fromiter(map(len, contours), np.intp, len(contours))  # (N,) points per contour
+    pts = np.concatenate(contours).reshape(-1, 2).astype(np.int64)  # (M, 2)
+    starts = np.zeros(len(lens), np.intp)
+    np.cumsum(lens[:-1], out=starts[1:])
+    nxt = np.arange(1, len(pts) + 1)
+    nxt[starts + lens - 1] = starts  # each contour closes on its first point
+    cross = pts[:, 0] * pts[nxt, 1] - pts[nxt, 0] * pts[:, 1]  # (M,) twice the signed area pieces
+    return np.abs(np.add.reduceat(cross, starts)) * 0.5
 
 
 def quad_from_hull(hull: np.ndarray) -> np.ndarray | None:
@@ -76,28 +93,44 @@ def points_in_polygon(pts: np.ndarray, poly: np.ndarray) -> np.ndarray:
 
     The even-odd crossing rule for all points and edges at once (cv2.pointPolygonTest takes
     one point per call, which costs more than the test itself for a few dozen points)."""
-    p = np.asarray(pts, np.float64)[:, None, :]  # (P, 1, 2)
+    p = np.asarray(pts, np.float64).reshape(-1, 2)
+    pu, pv = p[:, 0:1], p[:, 1:2]  # (P, 1) each; u and v apart: no (P, N, 2) temporaries
     a = np.asarray(poly, np.float64).reshape(-1, 2)  # (N, 2) edge k runs from a[k] to b[k]
     b = np.concatenate([a[1:], a[:1]])
-    d = b - a  # (N, 2)
-    rel = p - a  # (P, N, 2)
-    cross = d[:, 0] * rel[..., 1] - d[:, 1] * rel[..., 0]  # (P, N)
+    au, av, bv = a[:, 0], a[:, 1], b[:, 1]
+    du, dv = b[:, 0] - au, bv - av  # (N,)
+    ru, rv = pu - au, pv - av  # (P, N)
+    cross = du * rv - dv * ru  # (P, N)
     # on an edge: collinear with it and between its ends
-    dot = (rel * d).sum(-1)
-    len2 = (d * d).sum(1)  # (N,) a repeated vertex gives an edge of length 0: no edge
-    on_edge = (np.abs(cross) <= 1e-9 * (np.abs(d).sum(1) + 1.0)) & (dot >= 0) & (dot <= len2) & (len2 > 0)
+    dot = ru * du + rv * dv
+    len2 = du * du + dv * dv  # (N,) a repeated vertex gives an edge of length 0: no edge
+    on_edge = (np.abs(cross) <= 1e-9 * (np.abs(du) + np.abs(dv) + 1.0)) & (dot >= 0) & (dot <= len2) & (len2 > 0)
     # the horizontal ray to the right of each point crosses edge k when the edge straddles v
-    straddle = (a[:, 1] > p[..., 1]) != (b[:, 1] > p[..., 1])  # (P, N)
-    upward = d[:, 1] > 0
+    straddle = (av > pv) != (bv > pv)  # (P, N)
+    upward = dv > 0
     crosses = straddle & ((cross > 0) == upward)
     return (np.count_nonzero(crosses, axis=1) % 2 == 1) | on_edge.any(1)
 
 
 def order_clockwise(quad: np.ndarray) -> np.ndarray:
     """(4, 2) corners sorted clockwise in the image (v down), starting from any corner."""
-    c = quad.mean(axis=0)
-    ang = np.arctan2(quad[:, 1] - c[1], quad[:, 0] - c[0])
+    if quad.shape == (4, 2) and quad.dtype == np.float64:
+        # the mean as numpy sums a (4, 2) column (in order), without mean()'s call overhead
+        cu = (((quad[0, 0] + quad[1, 0]) + quad[2, 0]) + quad[3, 0]) / 4
+        cv = (((quad[0, 1] + quad[1, 1]) + quad[2, 1]) + quad[3, 1]) / 4
+    else:
+        cu, cv = quad.mean(axis=0)
+    ang = np.arctan2(quad[:, 1] - cv, quad[:, 0] - cu)
     return quad[np.argsort(ang)]
+
+
+def side_lengths(quad: np.ndarray) -> list[float]:
+    """The four side lengths of a (4, 2) quad, side i from corner i to i + 1 (the same values
+    as np.linalg.norm(quad - quad[[1, 2, 3, 0]], axis=1), with less overhead)."""
+    d = quad - quad[_NEXT[4]]  # (4, 2)
+    if d.dtype != np.float64:  # numpy works in that type: keep its values
+        return list(np.linalg.norm(d, axis=1))
+    return [math.sqrt(du * du + dv * dv) for du, dv in d.tolist()]
 
 
 SIDE_SAMPLES = 14  # edge samples per side
@@ -161,13 +194,14 @@ def _refine_batch(gray: np.ndarray, quads: np.ndarray, search: np.ndarray, outwa
     s = np.arange(k) * 0.5 - search[:, None]  # (Q, k) offsets along the normal, 0.5 px apart
     valid = s <= search[:, None] + 1e-6  # (Q, k) shorter searches use fewer samples
     pts = p0[:, :, None, :] + t[None, None, :, None] * (p1 - p0)[:, :, None, :]  # (Q, 4, m, 2)
-    grid = pts[:, :, :, None, :] + s[:, None, None, :, None] * n[:, :, None, None, :]  # (Q, 4, m, k, 2)
-    flat = grid.reshape(-1, k, 2).astype(np.float32)  # (Q*4*m, k, 2)
-    prof = np.empty(flat.shape[:2], np.float32)  # (Q*4*m, k); remap takes fewer than 32767 rows
-    for r0 in range(0, len(flat), 32000):
-        blk = flat[r0:r0 + 32000]
-        prof[r0:r0 + len(blk)] = cv2.remap(gray, blk[..., 0], blk[..., 1], cv2.INTER_LINEAR,
-                                           borderMode=cv2.BORDER_REPLICATE)
+    # the sample points, u and v apart (the same sums as on (Q, 4, m, k, 2), in contiguous
+    # maps that remap takes without a copy)
+    map_u = (pts[..., 0, None] + s[:, None, None, :] * n[:, :, None, None, 0]).astype(np.float32).reshape(-1, k)
+    map_v = (pts[..., 1, None] + s[:, None, None, :] * n[:, :, None, None, 1]).astype(np.float32).reshape(-1, k)
+    prof = np.empty(map_u.shape, np.float32)  # (Q*4*m, k); remap takes fewer than 32767 rows
+    for r0 in range(0, len(prof), 32000):
+        prof[r0:r0 + 32000] = cv2.remap(gray, map_u[r0:r0 + 32000], map_v[r0:r0 + 32000], cv2.INTER_LINEAR,
+                                        borderMode=cv2.BORDER_REPLICATE)
     prof = prof.reshape(nq, 4, m, k)  # (Q, 4, m, k)
     # signed: brighter going inward (a card is lighter than the table or its own shadow just
     # outside it), so the outer edge of a shadow or a darker neighbour's edge is not taken
@@ -175,9 +209,12 @@ def _refine_batch(gray: np.ndarray, quads: np.ndarray, search: np.ndarray, outwa
     grad *= (valid[:, 1:])[:, None, None, :]
     j = np.argmax(grad, axis=3)  # (Q, 4, m)
     last = (valid.sum(1) - 2)[:, None, None]  # (Q, 1, 1) index of the last usable difference
-    g1 = np.take_along_axis(grad, j[..., None], 3)[..., 0]
-    g0 = np.take_along_axis(grad, np.maximum(j - 1, 0)[..., None], 3)[..., 0]
-    g2 = np.take_along_axis(grad, np.minimum(j + 1, k - 2)[..., None], 3)[..., 0]
+    # the steepest step and its two neighbours on every profile (one flat gather each)
+    flat_grad, flat_j = grad.reshape(-1, k - 1), j.reshape(-1)  # (Q*4*m, k-1), (Q*4*m,)
+    rows = np.arange(len(flat_j))
+    g1 = flat_grad[rows, flat_j].reshape(j.shape)  # (Q, 4, m)
+    g0 = flat_grad[rows, np.maximum(flat_j - 1, 0)].reshape(j.shape)
+    g2 = flat_grad[rows, np.minimum(flat_j + 1, k - 2)].reshape(j.shape)
     ok = (g1 > EDGE_STEP) & (j > 0) & (j < last)  # (Q, 4, m)
     den = g0 - 2 * g1 + g2
     safe = np.abs(den) > 1e-6
@@ -239,11 +276,11 @@ def _robust_offsets(t: np.ndarray, offset: np.ndarray, ok: np.ndarray) -> tuple:
 
 
 def touches_border(quad: np.ndarray, w: int, h: int, margin: float) -> bool:
-    return bool(np.any(quad[:, 0] < margin) or np.any(quad[:, 1] < margin)
-                or np.any(quad[:, 0] > w - 1 - margin) or np.any(quad[:, 1] > h - 1 - margin))
+    lo, hi = quad.min(axis=0), quad.max(axis=0)  # (2,) each: one pass instead of four tests
+    return bool(lo[0] < margin or lo[1] < margin or hi[0] > w - 1 - margin or hi[1] > h - 1 - margin)
 
 
 def side_ratio(quad: np.ndarray) -> float:
-    sides = np.linalg.norm(quad - quad[_NEXT[4]], axis=1)
+    sides = side_lengths(quad)
     a, b = (sides[0] + sides[2]) / 2, (sides[1] + sides[3]) / 2
     return float(min(a, b) / max(a, b, 1e-9))

@@ -11,7 +11,7 @@ import numpy as np
 
 from .outline import GOOD_FILL, MAX_AREA_FRAC, MIN_AREA_FRAC, MIN_FILL, MIN_SIDE_RATIO, CardQuad, FrameContext
 from .quad_fit import order_clockwise, points_in_polygon, poly_area, quad_from_hull, side_ratio
-from .size_prior import TOO_SMALL, classify_region, table_sides_mm, to_image, to_table
+from .size_prior import TOO_SMALL, classify_region, inverse, table_sides_mm, to_image, to_table
 
 def region_candidates(cnt: np.ndarray, ctx: FrameContext) -> list[CardQuad]:
     """Coarse card quads (full-res px, not yet refined) for one region."""
@@ -100,7 +100,7 @@ def _corner_candidates(contour_px: np.ndarray, ctx: FrameContext, cut: bool) -> 
             rects.append([here, here + ub[k] * db, here + ub[k] * db + ua[k] * da, here + ua[k] * da])
     if not rects:
         return []
-    quads = to_image(np.linalg.inv(ctx.h_img_to_table), np.array(rects).reshape(-1, 2)).reshape(-1, 4, 2)  # (R, 4, 2)
+    quads = to_image(inverse(ctx.h_img_to_table), np.array(rects).reshape(-1, 2)).reshape(-1, 4, 2)  # (R, 4, 2)
     out = []
     for quad, fill in zip(quads, coverages(quads, contour_px)):
         if fill >= 0.45:
@@ -165,19 +165,26 @@ def split_region(cnt: np.ndarray, small_bgr: np.ndarray) -> list:
     min_core = 0.02 * cv2.contourArea(cnt)
     for level in (0.35, 0.5, 0.65, 0.8):
         cores = (dist > level * peak).astype(np.uint8)
-        n, labels, stats, _ = cv2.connectedComponentsWithStats(cores)
+        # label only the cores' bounding box (the same labels, in the same raster order), with
+        # Grana's algorithm: several times faster than the default's statistics pass here
+        cx, cy, cw, ch = cv2.boundingRect(cores)
+        if cw == 0:
+            continue
+        n, labels, stats, _ = cv2.connectedComponentsWithStatsWithAlgorithm(
+            cores[cy:cy + ch, cx:cx + cw], 8, cv2.CV_32S, cv2.CCL_GRANA)
         big = [i for i in range(1, n) if stats[i, cv2.CC_STAT_AREA] >= min_core]
         if len(big) < 2:
             continue
+        lut = np.zeros(n, np.int32)  # core label -> watershed marker (0: unknown)
+        lut[big] = np.arange(1, len(big) + 1)
         markers = np.zeros(region.shape, np.int32)
-        for k, i in enumerate(big, start=1):
-            markers[labels == i] = k
+        markers[cy:cy + ch, cx:cx + cw] = lut[labels]
         markers[region == 0] = len(big) + 1  # outside the region: its own basin
         crop = np.ascontiguousarray(small_bgr[y0:y1, x0:x1])
         cv2.watershed(crop, markers)
         out = []
         for k in range(1, len(big) + 1):
-            piece = ((markers == k) * 255).astype(np.uint8)
+            piece = cv2.compare(markers, k, cv2.CMP_EQ)  # (h, w) uint8 0/255
             cs, _ = cv2.findContours(piece, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
             if cs:
                 out.append(max(cs, key=cv2.contourArea) + [x0, y0])

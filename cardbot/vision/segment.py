@@ -11,6 +11,9 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from . import npfast
+from .quad_fit import contour_areas
+
 CHROMA_WEIGHT = 1.2  # how much colourfulness (max - min channel) counts against whiteness
 MAX_CAST = 30.0  # the most colour cast (max - min channel) that a light gives a white card
 MAX_HOLE_FRAC = 0.25  # a hole in the face mask larger than this share of the frame is table, not a card's picture
@@ -22,13 +25,18 @@ def light_chroma(bgr: np.ndarray) -> np.ndarray:
     A cheap stand-in for Lab (OpenCV's 8-bit Lab conversion costs several milliseconds)."""
     b, g, r = cv2.split(bgr)
     chroma = cv2.subtract(cv2.max(cv2.max(b, g), r), cv2.min(cv2.min(b, g), r))
-    return np.dstack([cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY), chroma])
+    return cv2.merge([cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY), chroma])  # (np.dstack: the same, slower)
+
+
+def grey_blur_of(lab: np.ndarray) -> np.ndarray:
+    """(h, w) uint8: the lightness smoothed by a 3x3 Gaussian (what the edge detectors take)."""
+    return cv2.GaussianBlur(lab[:, :, 0], (3, 3), 0)
 
 
 def white_cast(lab: np.ndarray) -> float:
     """Median chroma of the brightest tenth of the frame: the colour cast of its whites."""
     sub = lab[::4, ::4]  # a sparse sample is plenty for two percentiles
-    bright = sub[:, :, 0] > np.percentile(sub[:, :, 0], 90)
+    bright = sub[:, :, 0] > npfast.percentile(sub[:, :, 0], 90)
     cast = float(np.median(sub[:, :, 1][bright])) if np.any(bright) else 0.0
     return min(cast, MAX_CAST)  # a frame whose brightest parts are coloured has no white to read
 
@@ -43,7 +51,7 @@ def _face_mask(lab: np.ndarray, cast: float) -> tuple:
     # yellowish) before the grey test.
     score = np.clip(l_chan - CHROMA_WEIGHT * np.maximum(chroma - cast, 0), 0, 255).astype(np.uint8)  # (h, w)
     otsu, _ = cv2.threshold(score, 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
-    high = float(np.percentile(l_chan[::4, ::4], 99))
+    high = float(npfast.percentile(l_chan[::4, ::4], 99))
     # Otsu alone splits a white table from its cards; cap it relative to the brightest pixels.
     thr = min(otsu, 0.62 * high)
     # Uneven light: where the local white (a max filter over about a card) is darker than the
@@ -51,10 +59,21 @@ def _face_mask(lab: np.ndarray, cast: float) -> tuple:
     h, w = score.shape
     tiny = cv2.resize(score, (max(1, w // 8), max(1, h // 8)), interpolation=cv2.INTER_AREA)
     local = cv2.GaussianBlur(cv2.dilate(tiny, np.ones((7, 7), np.uint8)), (0, 0), 2.0)
-    local = cv2.resize(local, (w, h), interpolation=cv2.INTER_LINEAR).astype(np.float32)
-    thr_map = np.minimum(thr, np.maximum(0.75 * local, 0.35 * thr))
+    local = cv2.resize(local, (w, h), interpolation=cv2.INTER_LINEAR)  # (h, w) uint8
     strict = ((score > otsu) * 255).astype(np.uint8) if otsu > thr + 25 else None
-    return ((score > thr_map) * 255).astype(np.uint8), strict
+    return _above_local(score, local, thr), strict
+
+
+def _above_local(score: np.ndarray, local: np.ndarray, thr: float) -> np.ndarray:
+    """(h, w) uint8 0/255: score > min(thr, max(0.75 local, 0.35 thr)), the threshold taken in
+    float32 per pixel. local is uint8, so the threshold has 256 values: one table of the
+    least score that passes, and one compare (the same mask as the float32 arithmetic)."""
+    levels = np.arange(256, dtype=np.float32)
+    thr_of = np.minimum(thr, np.maximum(0.75 * levels, 0.35 * thr))  # (256,) float32, as per pixel
+    least = np.floor(thr_of).astype(np.int64) + 1  # an integer score passes iff it is >= this
+    if least.max() > 255:  # nothing passes there: no uint8 table holds that
+        return ((score > thr_of[local]) * 255).astype(np.uint8)
+    return cv2.compare(score, cv2.LUT(local, least.astype(np.uint8)), cv2.CMP_GE)
 
 
 def fill_holes(mask: np.ndarray, min_thickness: float = 1.5, max_area: float | None = None) -> np.ndarray:
@@ -65,21 +84,24 @@ def fill_holes(mask: np.ndarray, min_thickness: float = 1.5, max_area: float | N
     filled = mask.copy()
     if hier is None:
         return filled
-    holes = [c for c, hh in zip(contours, hier[0]) if hh[3] >= 0]
+    hole_idx = np.flatnonzero(hier[0][:, 3] >= 0)  # contours with a parent are holes
+    holes = [contours[i] for i in hole_idx]
     top = np.inf if max_area is None else max_area
     if min_thickness > 0:
         keep = [c for c in holes if top >= cv2.contourArea(c) > min_thickness * cv2.arcLength(c, True)]  # 2A/P > 2t
-    else:  # every hole with an inside (the same test without the perimeter)
-        keep = [c for c in holes if top >= cv2.contourArea(c) > 0]
+    else:  # every hole with an inside (the same test without the perimeter), all areas at once
+        areas = contour_areas(holes)
+        keep = [holes[i] for i in np.flatnonzero((areas > 0) & (areas <= top))]
     cv2.drawContours(filled, keep, -1, 255, thickness=cv2.FILLED)
     return filled
 
 
-def region_masks(lab: np.ndarray, cast: float | None = None) -> tuple:
+def region_masks(lab: np.ndarray, cast: float | None = None, grey_blur: np.ndarray | None = None) -> tuple:
     """(face mask, face mask with its holes filled, [masks of candidate card regions]), (h, w)
     uint8: the face mask cut along all edges, and the face mask with holes filled cut along
     edges that are not those of the holes (and the latter again for the strict face mask,
-    when there is one). cast: white_cast(lab), when the caller has it already.
+    when there is one). cast: white_cast(lab), grey_blur: grey_blur_of(lab), when the caller
+    has them already.
 
     Low Canny thresholds so that a white card's border on a white table shows. The first mask
     is right for white tables; the second for court cards, whose thin white frame the first
@@ -88,7 +110,7 @@ def region_masks(lab: np.ndarray, cast: float | None = None) -> tuple:
     """
     face, strict = _face_mask(lab, white_cast(lab) if cast is None else cast)
     biggest = MAX_HOLE_FRAC * face.shape[0] * face.shape[1]
-    edges = cv2.Canny(cv2.GaussianBlur(lab[:, :, 0], (3, 3), 0), 12, 36, L2gradient=True)
+    edges = cv2.Canny(grey_blur if grey_blur is not None else grey_blur_of(lab), 12, 36, L2gradient=True)
     kernel = np.ones((3, 3), np.uint8)
     filled = fill_holes(face, 0.0, biggest)
     holes = cv2.dilate(filled & ~face, kernel)
@@ -128,6 +150,6 @@ def _seam_segments(inner: np.ndarray, shape: tuple) -> np.ndarray:
     segs = cv2.HoughLinesP(inner, 1, np.pi / 180, threshold=12, minLineLength=min_len, maxLineGap=8)
     if segs is None:
         return out
-    for x1, y1, x2, y2 in segs.reshape(-1, 4):
-        cv2.line(out, (int(x1), int(y1)), (int(x2), int(y2)), 255, 1)
+    # every segment as a two-point polyline: the same pixels as one cv2.line call each
+    cv2.polylines(out, list(segs.reshape(-1, 2, 2)), False, 255, 1)
     return out

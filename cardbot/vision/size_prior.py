@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from .quad_fit import points_in_polygon
+from .quad_fit import points_in_polygon, side_lengths
 
 SIZE_TOL = 0.14  # a whole card's sides are within this fraction of the nominal size
 TOO_SMALL = 0.2  # a region smaller than this share of a card on the table holds no card
@@ -27,14 +27,35 @@ class SizedRegion:
     partial: bool = False  # True when a quad was extended past what is visible
 
 
+_INVERSE: dict = {}  # the last homography inverted (one calibration per frame, many regions)
+
+
+def inverse(h: np.ndarray) -> np.ndarray:
+    """np.linalg.inv(h), remembered for the last h asked for (the same array every time)."""
+    h = np.asarray(h)
+    key = (h.dtype.str, h.shape, h.tobytes())
+    got = _INVERSE.get(key)
+    if got is None:
+        got = np.linalg.inv(h)
+        got.setflags(write=False)
+        _INVERSE.clear()
+        _INVERSE[key] = got
+    return got
+
+
 def to_table(h: np.ndarray, pts: np.ndarray) -> np.ndarray:
     return cv2.perspectiveTransform(np.asarray(pts, np.float64).reshape(1, -1, 2), h)[0]
 
 
+_SIGN_U = np.array([-1.0, 1.0, 1.0, -1.0])[:, None]  # (4, 1) which way each corner lies along u
+_SIGN_V = np.array([-1.0, -1.0, 1.0, 1.0])[:, None]
+
+
 def rect_corners(centre, axis_u, axis_v, half_u: float, half_v: float) -> np.ndarray:
+    """(4, 2) corners of the rectangle centre +- half_u axis_u +- half_v axis_v, in the order
+    (-, -), (+, -), (+, +), (-, +); all four at once (c - a is c + (-1) a exactly)."""
     c = np.asarray(centre, np.float64)
-    return np.array([c - half_u * axis_u - half_v * axis_v, c + half_u * axis_u - half_v * axis_v,
-                     c + half_u * axis_u + half_v * axis_v, c - half_u * axis_u + half_v * axis_v])
+    return c + _SIGN_U * (half_u * np.asarray(axis_u)) + _SIGN_V * (half_v * np.asarray(axis_v))
 
 
 def classify_region(contour_px: np.ndarray, h_img_to_table: np.ndarray, size_mm: tuple[float, float],
@@ -46,14 +67,16 @@ def classify_region(contour_px: np.ndarray, h_img_to_table: np.ndarray, size_mm:
     """
     w_mm, h_mm = size_mm
     pts = to_table(h_img_to_table, contour_px.reshape(-1, 2))
-    area = abs(cv2.contourArea(pts.astype(np.float32)))
+    pts32 = pts.astype(np.float32)
+    area = abs(cv2.contourArea(pts32))
     card_area = w_mm * h_mm
     if area < TOO_SMALL * card_area:
         return SizedRegion("reject", (), area_cards=area / card_area)
-    (cx, cy), (ru, rv), theta = cv2.minAreaRect(pts.astype(np.float32))
+    (cx, cy), (ru, rv), theta = cv2.minAreaRect(pts32)
     t = np.deg2rad(theta)
-    axis_u, axis_v = np.array([np.cos(t), np.sin(t)]), np.array([-np.sin(t), np.cos(t)])
-    h_inv = np.linalg.inv(h_img_to_table)
+    cos_t, sin_t = np.cos(t), np.sin(t)
+    axis_u, axis_v = np.array([cos_t, sin_t]), np.array([-sin_t, cos_t])
+    h_inv = inverse(h_img_to_table)
     # which of the card's sides lies along the rect's u axis: pick the reading closest to cells
     best = None
     for cw, ch in ((w_mm, h_mm), (h_mm, w_mm)):
@@ -72,7 +95,7 @@ def classify_region(contour_px: np.ndarray, h_img_to_table: np.ndarray, size_mm:
         ii, jj = (g.ravel() for g in np.meshgrid(np.arange(nu), np.arange(nv), indexing="ij"))
         centres = (np.array([cx, cy]) + ((ii + 0.5) * cu - ru / 2)[:, None] * axis_u
                    + ((jj + 0.5) * cv_ - rv / 2)[:, None] * axis_v)  # (nu * nv, 2) mm
-        for centre in centres[points_in_polygon(centres, pts.astype(np.float32))]:
+        for centre in centres[points_in_polygon(centres, pts32)]:
             quads.append(to_image(h_inv, rect_corners(centre, axis_u, axis_v, cu / 2, cv_ / 2)))
         return SizedRegion("grid" if quads else "reject", tuple(quads), area_cards=area / card_area)
     # one side of card length, the other short: the card continues under a neighbour
@@ -106,7 +129,6 @@ def to_image(h_inv: np.ndarray, pts_mm: np.ndarray) -> np.ndarray:
 
 def table_sides_mm(quad_px: np.ndarray, h_img_to_table: np.ndarray) -> tuple[float, float]:
     """(short, long) side of a quad on the table, mm (means of opposite sides)."""
-    t = to_table(h_img_to_table, quad_px)
-    s = np.linalg.norm(t - t[[1, 2, 3, 0]], axis=1)
+    s = side_lengths(to_table(h_img_to_table, quad_px))
     a, b = (s[0] + s[2]) / 2, (s[1] + s[3]) / 2
     return (min(a, b), max(a, b))

@@ -8,7 +8,7 @@ import numpy as np
 
 from .outline import GOOD_FILL, GRID_NEED, CardQuad, FrameContext
 from .quad_fit import order_clockwise, refine_quads, touches_border
-from .size_prior import table_sides_mm, to_image, to_table
+from .size_prior import inverse, table_sides_mm, to_image, to_table
 
 def snap_all(qs: list[CardQuad], gray: np.ndarray, ctx: FrameContext) -> list[tuple]:
     """(refined (4, 2), support, locked side indices) for every coarse quad, the edge profiles
@@ -90,7 +90,7 @@ def _complete_by_size(quad: np.ndarray, locked: tuple, ctx: FrameContext) -> np.
             rect[(k + 1) % 4] = t[k] + ub * pair[0]
             rect[(k - 1) % 4] = t[k] + ua * pair[1]
             rect[(k + 2) % 4] = t[k] + ub * pair[0] + ua * pair[1]
-            return to_image(np.linalg.inv(ctx.h_img_to_table), rect)
+            return to_image(inverse(ctx.h_img_to_table), rect)
     return quad
 
 
@@ -104,17 +104,27 @@ def _margin_is_card(quad_px: np.ndarray, ctx: FrameContext, support: float, need
     pts = pts.reshape(-1, 2)
     both = np.rint(np.concatenate([pts + 0.06 * towards, pts - 0.05 * towards])).astype(int)  # (72, 2) in, then out
     sw, sh = ctx.work_size
-    np.clip(both[:, 0], 0, sw - 1, out=both[:, 0])
-    np.clip(both[:, 1], 0, sh - 1, out=both[:, 1])
-    vals = ctx.lab[both[:, 1], both[:, 0]].astype(np.float32)  # (72, 2) lightness, chroma
+    cols = np.minimum(np.maximum(both[:, 0], 0), sw - 1)  # (72,) clamped onto the frame
+    rows = np.minimum(np.maximum(both[:, 1], 0), sh - 1)
+    vals = ctx.lab[rows, cols]  # (72, 2) uint8 lightness, chroma
     inner, outer = vals[:36], vals[36:]
-    if np.median(inner[:, 1]) > ctx.cast + 30:
+    if _median_u8(inner[:, 1]) > ctx.cast + 30:
         return False
     if not need_contrast:
         return True
     if support >= 0.5:
         return True
-    return float(np.median(inner[:, 0]) - np.median(outer[:, 0])) > 10
+    return _median_u8(inner[:, 0]) - _median_u8(outer[:, 0]) > 10
+
+
+def _median_u8(x: np.ndarray) -> float:
+    """np.median of uint8 values (a whole or half integer, so exact in any float type) from one
+    partition: np.median costs ten times more on so few."""
+    k = len(x) // 2
+    part = np.partition(x, k)
+    if len(x) % 2:
+        return float(part[k])
+    return (int(part[:k].max()) + int(part[k])) / 2
 
 
 _MARGIN_T = np.linspace(0.15, 0.85, 9)
