@@ -8,9 +8,11 @@ python benchmarks/table1.py [--smoke] [--device cpu|cuda] [--models a,b] [--retr
 Full mode trains each model within BUDGET_S[dataset][model] seconds of wall clock (and at most
 MAX_EPOCHS epochs; RECIPE holds a row's own settings), keeping the best epoch on the validation
 split (synthetic dev; Blocks: every 10th training world). Per-model budgets (seconds, one thread
-on the shared 2-core CPU) are in BUDGET_S below; they add up to about 3.3 h, of which the
-synthetic Lang-UNet row (5300 s, the run of weights/SYNTHETIC.md) is shipped as
-weights/synthetic-lang-unet.pt and loaded rather than retrained, leaving about 1.8 h.
+on the shared 2-core CPU) are in BUDGET_S below. Two Lang-UNet rows are shipped and loaded
+rather than retrained: synthetic (weights/synthetic-lang-unet.pt, 5300 s, then 2160 s of
+fine-tuning with mirror augmentation: weights/SYNTHETIC.md; --retrain runs only the first stage,
+RECIPE) and Blocks (weights/blocks-lang-unet.pt, the assistant's own Blocks model, scored with
+the paper's plain tokenisation: weights/README.md). The rest add up to about 1.6 h.
 Where a row is found: --weights-dir/<dataset>-<model>.pt (written by an earlier run), else
 weights/<dataset>-<model>.pt (shipped; --no-shipped to skip), else it is trained. Every epoch
 writes the row's checkpoint and a .resume state beside it, so a run cut off by the end of a

@@ -42,3 +42,24 @@ def _watchdog(request):
     yield
     signal.alarm(0)
     signal.signal(signal.SIGALRM, old)
+
+
+@pytest.fixture(scope="module")
+def torch_one_thread():
+    """The machine is shared: one torch thread for a module (small tensors gain nothing from more)."""
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+@pytest.fixture(scope="module")
+def synth_dir(tmp_path_factory):
+    """A tiny synthetic dataset (60 instructions, seed 1) for the baselines' tests."""
+    from cardbot.data.synthetic import write_dataset
+
+    d = tmp_path_factory.mktemp("synthetic")
+    write_dataset(d, 60, seed=1)
+    return d

@@ -13,7 +13,6 @@ from cardbot.cli.baselines_cmd import add_eval, add_train
 from cardbot.cli.common import new_app
 from cardbot.data import Example
 from cardbot.errors import BadInput
-from cardbot.data.synthetic import write_dataset
 from cardbot.model.baselines import MODELS, OFFSETS, STEP_BOARD, ModelSpec, render
 from cardbot.model.baselines import train as T
 from cardbot.model.baselines.data import build_vocab, encode, load_split, noground_labels, spec_for
@@ -23,20 +22,7 @@ from cardbot.model.grid import SceneObject
 WATCHDOG_S = 200
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    """The machine is shared: one torch thread (and small tensors gain nothing from more)."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
-
-@pytest.fixture(scope="module")
-def synth_dir(tmp_path_factory):
-    d = tmp_path_factory.mktemp("synthetic")
-    write_dataset(d, 60, seed=1)
-    return d
+pytestmark = pytest.mark.usefixtures("torch_one_thread")
 
 
 @pytest.fixture(scope="module")

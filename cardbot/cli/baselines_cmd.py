@@ -38,17 +38,23 @@ def add_train(train_app: typer.Typer) -> None:
         seed: Annotated[int, typer.Option("--seed")] = 0,
         threads: Annotated[int, typer.Option("--threads", help="torch threads (the machine is shared: keep 1).")] = 1,
         device: Annotated[str, typer.Option("--device", help="cpu or cuda.")] = "cpu",
+        lr: Annotated[float, typer.Option("--lr", help="Adam learning rate (the paper's: 1e-3).")] = 1e-3,
+        max_val: Annotated[int, typer.Option("--max-val", help="Validation examples scored per epoch.")] = 2000,
+        mirror: Annotated[bool, typer.Option("--mirror", help="Synthetic only: draw each training scene as given or "
+                                                              "mirrored with its words swapped to match.")] = False,
+        init_from: Annotated[Optional[Path], typer.Option("--init-from", help="Start from this checkpoint of the same "
+                                                                              "model and data (a fresh optimiser).")] = None,
     ) -> None:
         """Train one model of Table I; keep the best epoch on the validation split."""
         from ..model.baselines.train import TrainSettings, check_model_name, save, train
 
         check_model_name(model)
-        if epochs < 1 or batch_size < 1:
-            raise BadInput("--epochs and --batch-size must be at least 1")
+        if epochs < 1 or batch_size < 1 or max_val < 1 or not lr > 0:
+            raise BadInput("--epochs, --batch-size and --max-val must be at least 1, and --lr above 0")
         settings = TrainSettings(epochs=epochs, batch_size=batch_size, max_seconds=budget or float("inf"),
                                  max_train=max_train, seed=seed, threads=threads, device=_device(device),
-                                 lr_schedule=lr_schedule)
-        result = train(model, dataset, data, settings, log=err.print, out=out_path, resume=resume)
+                                 lr_schedule=lr_schedule, lr=lr, max_val=max_val, mirror=mirror)
+        result = train(model, dataset, data, settings, log=err.print, out=out_path, resume=resume, init_from=init_from)
         save(result, model, dataset, out_path, settings)  # also for the untrained models, which run no epoch
         m = result.val_metrics
         out.print(f"{model} on {dataset}: {result.epochs:.2f} epochs in {result.seconds:.0f} s; validation start "

@@ -24,6 +24,7 @@ from ..checkpoint import save_checkpoint
 from . import MODELS
 from .common import Batch, ModelSpec
 from .data import build_vocab, encode, load_split, spec_for
+from .mirror import draw_variants, mirror_pool
 
 FORMAT = "cardbot-baseline"
 RESUME_FORMAT = "cardbot-baseline-resume"
@@ -51,6 +52,7 @@ class TrainSettings:
     device: str = "cpu"
     lr_schedule: str = "constant"  # or "cosine" (annealed over `epochs` to lr_floor * lr)
     lr_floor: float = 0.02
+    mirror: bool = False  # synthetic only: draw each training example as given or as a sound mirror (mirror.py)
 
 
 @dataclass
@@ -153,6 +155,9 @@ def train(name: str, dataset: str, data_dir: Path, settings: TrainSettings = Tra
     check_model_name(name)
     if settings.lr_schedule not in ("constant", "cosine"):
         raise BadInput(f"lr schedule {settings.lr_schedule!r}: use constant or cosine")
+    if settings.mirror and dataset != "synthetic":
+        raise BadInput(f"mirror augmentation is for the synthetic dataset only, not {dataset!r} "
+                       "(its rewording rules are the synthetic templates'); train without mirror")
     if resume and out is None:
         raise BadInput("resume needs the checkpoint path (out) whose .resume state to continue")
     torch.manual_seed(settings.seed)
@@ -175,7 +180,12 @@ def train(name: str, dataset: str, data_dir: Path, settings: TrainSettings = Tra
     t0 = time.perf_counter()
     if not getattr(model, "trainable", True):
         return TrainResult(model, vocab, spec, 0.0, 0.0, evaluate(model, val, settings.device))
-    data, _ = encode(train_ex, vocab, spec.n_identities)
+    choices = counts = None
+    if settings.mirror:
+        data, choices, counts = _mirrored_data(dataset, data_dir, settings, vocab, spec, log)
+    else:
+        data, _ = encode(train_ex, vocab, spec.n_identities)
+    n_train = len(train_ex)
     opt = torch.optim.Adam(model.parameters(), lr=settings.lr, weight_decay=settings.weight_decay)
     gen = torch.Generator().manual_seed(settings.seed)
     best, best_state, history, epochs, first_epoch, seconds_before = None, None, [], 0.0, 0, 0.0
@@ -191,15 +201,18 @@ def train(name: str, dataset: str, data_dir: Path, settings: TrainSettings = Tra
             raise BadInput(f"{resume_path(out)}: {first_epoch} of {settings.epochs} epochs already done; "
                            "raise --epochs to go on")
         log(f"{name}: resumed from {resume_path(out)} after {epochs:.2f} epochs ({seconds_before:.0f} s)")
-    steps_per_epoch = math.ceil(len(data) / settings.batch_size)
+    steps_per_epoch = math.ceil(n_train / settings.batch_size)
     for epoch in range(first_epoch, settings.epochs):
         model.train()
-        order = torch.randperm(len(data), generator=gen)
+        order = torch.randperm(n_train, generator=gen)
         total, seen, stopped = 0.0, 0, False
         for k in range(steps_per_epoch):
             for group in opt.param_groups:
                 group["lr"] = lr_at(settings, epoch + k / steps_per_epoch, seconds_before + time.perf_counter() - t0)
-            batch = data.take(order[k * settings.batch_size:(k + 1) * settings.batch_size]).to(settings.device)
+            idx = order[k * settings.batch_size:(k + 1) * settings.batch_size]  # (B,)
+            if choices is not None:
+                idx = draw_variants(idx, choices, counts, gen)  # (B,) the example or one of its mirrors
+            batch = data.take(idx).to(settings.device)
             loss = model.loss(model(batch), batch)
             opt.zero_grad()
             loss.backward()
@@ -232,6 +245,21 @@ def train(name: str, dataset: str, data_dir: Path, settings: TrainSettings = Tra
     model.load_state_dict(best_state)
     model.eval()
     return TrainResult(model, vocab, spec, epochs, seconds_before + time.perf_counter() - t0, best[1], history)
+
+
+def _mirrored_data(dataset: str, data_dir: Path, settings: TrainSettings, vocab: Vocabulary, spec: ModelSpec,
+                   log: Callable[[str], None]) -> tuple[Batch, torch.Tensor, torch.Tensor]:
+    """The training records and their sound mirrors as one Batch, with the choices of draw_variants."""
+    from ...data.synthetic import read_synthetic
+    from .data import synthetic_examples
+
+    records = read_synthetic(Path(data_dir) / "train.jsonl")
+    if settings.max_train:
+        records = records[:settings.max_train]
+    pool, choices, counts = mirror_pool(records, vocab)
+    data, _ = encode(synthetic_examples(pool), vocab, spec.n_identities)
+    log(f"mirror: {len(records)} training examples, {len(pool) - len(records)} sound mirrors")
+    return data, choices, counts
 
 
 def _checkpoint(out: Path, name: str, dataset: str, settings: TrainSettings, model: torch.nn.Module,
