@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 
+import numpy as np
 import pytest
 import torch
 from typer.testing import CliRunner
@@ -12,6 +13,7 @@ from typer.testing import CliRunner
 from cardbot.cli.baselines_cmd import add_eval, add_train
 from cardbot.cli.common import new_app
 from cardbot.data import Example
+from cardbot.data.synthetic import write_dataset
 from cardbot.errors import BadInput
 from cardbot.model.baselines import MODELS, OFFSETS, STEP_BOARD, ModelSpec, render
 from cardbot.model.baselines import train as T
@@ -332,3 +334,24 @@ def test_a_damaged_or_foreign_file_is_refused_with_what_to_do(tmp_path):
         T.load(tmp_path / "other.pt")
     with pytest.raises(T.BaselineWeightsError, match="not found; train one"):
         T.load(tmp_path / "missing.pt")
+
+
+def test_synthetic_object_order_does_not_tell_the_answer(tmp_path):
+    """The generator lists the answer first among its kind in about half of the scenes; the
+    baselines read each scene shuffled, so the first object of the right kind is right only by
+    chance (1/k for k objects of that kind), as the NoGround decoders and Lang-FCNet must find."""
+    from cardbot.data.synthetic import read_synthetic
+
+    write_dataset(tmp_path, 400, seed=3)
+    records = read_synthetic(tmp_path / "train.jsonl")
+    examples = load_split("synthetic", tmp_path, "train")
+    first, chance = [], []
+    for r, e in zip(records, examples):
+        kind = next(o.kind for o in r.objects if tuple(o.position_board) == tuple(r.start_board))
+        same = [o for o in e.objects if o.label == kind]
+        if len(same) >= 2:
+            first.append(tuple(same[0].position_board) == tuple(e.start_board))
+            chance.append(1 / len(same))
+    assert len(first) > 150
+    assert abs(np.mean(first) - np.mean(chance)) < 0.08
+    assert sorted(o.position_board for o in examples[0].objects) == sorted(o.position_board for o in records[0].objects)

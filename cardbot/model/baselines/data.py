@@ -41,12 +41,19 @@ def dataset_info(name: str) -> DatasetInfo:
 
 
 def synthetic_examples(records) -> list[Example]:
+    """The records as Examples, each scene's objects in a shuffled order (seeded by the record's
+    index): the generator writes the answer first among the objects of its kind in about half of
+    the scenes, which a model that reads the list in order (the NoGround decoders take the first
+    object of the kind they name; Lang-FCNet) would otherwise learn instead of the instruction."""
+    import numpy as np
+
     from ...data.synthetic_templates import KINDS
 
     out = []
     for k, r in enumerate(records):
+        order = np.random.default_rng([k, 0x5CE4E]).permutation(len(r.objects))
         objs = tuple(SceneObject(o.position_board, tuple(1.0 if o.kind == kind else 0.0 for kind in KINDS),
-                                 o.size, o.kind) for o in r.objects)
+                                 o.size, o.kind) for o in (r.objects[i] for i in order))
         out.append(Example(r.instruction, objs, r.start_board, None, f"{r.template}:{k}"))
     return out
 
