@@ -51,6 +51,9 @@ class LangUNetConfig:
     end_anchor: bool = False  # a second end, exact by construction: the mean of one or two cards' positions
     #                          (or the table centre) plus a step in half pitches, with a gate choosing it
     #                          or the heat map's end (model/anchor_end.py)
+    start_relation: bool = False  # a score per card added to the start logits, from the card layout relative to a
+    #                              chosen reference card ("nearest the 7", "second from the left in the top row",
+    #                              "just above the king"), weighed by the sentence (model/start_relation.py)
 
     @property
     def n_relation_heads(self) -> int:

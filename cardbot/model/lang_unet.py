@@ -21,6 +21,7 @@ import torch.nn.functional as F
 
 from .anchor_end import AnchorEnd, AnchorEndOutput, cell_positions
 from .config import LangUNetConfig
+from .start_relation import StartRelation
 
 __all__ = ["LangUNet", "LangUNetConfig", "LangUNetEnsemble", "LangUNetOutput"]
 
@@ -49,7 +50,9 @@ class InstructionEncoder(nn.Module):
                             bidirectional=True, dropout=c.dropout if c.lstm_layers > 1 else 0.0)
         self.score = nn.Conv1d(2 * c.lstm_hidden, c.heads, c.attn_kernel, padding=c.attn_kernel // 2)
 
-    def forward(self, tokens: torch.Tensor, token_mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def forward(self, tokens: torch.Tensor, token_mask: torch.Tensor, states: bool = False):
+        """(heads (B, heads, D), context (B, heads, 2h), attention (B, heads, T)); with states, also
+        the token embeddings (B, T, D) and BiLSTM outputs (B, T, 2h) (for the start relation)."""
         emb = self.drop(self.embed(tokens))  # (B, T, D)
         if bool(token_mask.all()):  # no padding (one sentence at inference): packing only costs time
             h, _ = self.lstm(emb)  # (B, T, 2h)
@@ -63,7 +66,7 @@ class InstructionEncoder(nn.Module):
         attn = torch.softmax(energy, dim=-1)  # (B, heads, T); padding gets exactly 0
         heads = attn @ emb  # (B, heads, D): weighted sums of token embeddings, as in the paper
         context = attn @ h  # (B, heads, 2h): the same weights over the BiLSTM outputs
-        return heads, context, attn
+        return (heads, context, attn, emb, h) if states else (heads, context, attn)
 
 
 class UNet(nn.Module):
@@ -122,6 +125,8 @@ class LangUNet(nn.Module):
         if c.end_anchor and c.tta_mirror:
             raise ValueError("end_anchor does not combine with tta_mirror")
         self.anchor_end = AnchorEnd(n_feat + 2, n_rel, c.grid_cell) if c.end_anchor else None
+        self.start_relation = (StartRelation(n_feat + 2, 2 * c.lstm_hidden, c.embed_dim, c.n_identities, c.grid_cell)
+                               if c.start_relation else None)
         grid = c.grid()
         cy, cx = torch.meshgrid(grid.centres_y(), grid.centres_x(), indexing="ij")  # (H, W) each
         self.register_buffer("centres", torch.stack([cx, cy]), persistent=False)  # (2, H, W)
@@ -169,7 +174,10 @@ class LangUNet(nn.Module):
         with U1 and U2 (B, C' + 2, H, W) and the relation heads (B, (heads-2) * D) for the anchor end."""
         c = self.config
         b, _, h, w = x.shape
-        heads, context, attn = self.encoder(tokens, token_mask)  # (B, heads, D), (B, heads, 2h), (B, heads, T)
+        if self.start_relation is None:
+            heads, context, attn = self.encoder(tokens, token_mask)  # (B, heads, D), (B, heads, 2h), (B, heads, T)
+        else:
+            heads, context, attn, emb, states = self.encoder(tokens, token_mask, states=True)  # + (B, T, D), (B, T, 2h)
         sel1 = self.select_start(heads[:, 0])  # (B, N_o)
         sel2 = self.select_anchor(heads[:, 1])  # (B, N_o)
         u1 = torch.einsum("bnhw,bn->bhw", x, sel1)[:, None]  # (B, 1, H, W)
@@ -191,9 +199,17 @@ class LangUNet(nn.Module):
         feat = torch.cat([up] + local, 1)
         if self.head_conv is not None:
             feat = F.elu(self.head_conv(feat))  # (B, C, H, W)
-        if features:  # the anchor end sees U1 and U2 as they are: who is named, not only what the U-Net made of it
-            return self.out(feat), attn, torch.cat([feat, u1, u2], 1), rel_flat
-        return self.out(feat), attn  # (B, n_out, H, W)
+        o = self.out(feat)  # (B, n_out, H, W)
+        if not features and self.start_relation is None:
+            return o, attn
+        # the anchor end and the start relation see U1 and U2 as they are: who is named, not only what
+        # the U-Net made of it
+        named = torch.cat([feat, u1, u2], 1)  # (B, C' + 2, H, W)
+        if self.start_relation is not None:  # a score per card, added to the start logits at its cell
+            occupied, positions = cell_positions(self.centres, f, s, c.grid_cell)
+            r = self.start_relation(states, emb, token_mask, named, x, occupied, positions)
+            o = torch.cat([o[:, :1] + r.scores.view(b, 1, h, w), o[:, 1:]], 1)
+        return (o, attn, named, rel_flat) if features else (o, attn)
 
     _MIRRORS = ((), (-1,), (-2,), (-1, -2))  # as given, mirrored in x, in y, in both
 

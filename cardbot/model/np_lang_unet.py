@@ -13,6 +13,7 @@ from typing import Mapping, NamedTuple
 import numpy as np
 
 from .np_anchor_end import anchor_end
+from .np_start_relation import start_scores
 
 UNSUPPORTED = {"tta_mirror": True}  # config values this module does not compute
 
@@ -122,11 +123,11 @@ class NpLangUNet:
             h = np.concatenate(outs, 1)  # (T, 2h)
         energy = _conv1d(h.T, p["encoder.score.weight"], p["encoder.score.bias"], c["attn_kernel"] // 2)  # (heads, T)
         attn = softmax(energy, -1)  # (heads, T); one unpadded sentence
-        return attn @ emb, attn @ h, attn  # (heads, D), (heads, 2h), (heads, T)
+        return attn @ emb, attn @ h, attn, emb, h  # (heads, D), (heads, 2h), (heads, T), (T, D), (T, 2h)
 
     def _maps(self, p, tokens, x, s, f):
         c = self.c
-        heads, context, attn = self._encode(p, tokens)
+        heads, context, attn, emb, states = self._encode(p, tokens)
         sel1 = p["select_start.weight"] @ heads[0] + p["select_start.bias"]  # (N_o,)
         sel2 = p["select_anchor.weight"] @ heads[1] + p["select_anchor.bias"]
         u1 = np.tensordot(sel1, x, axes=(0, 0))[None]  # (1, H, W)
@@ -161,7 +162,10 @@ class NpLangUNet:
         if c["full_res_head"]:
             z = elu(conv2d(z, p["head_conv.weight"], p["head_conv.bias"], 1, pad))
         o = conv2d(z, p["out.weight"], p["out.bias"])  # (n_out, H, W)
-        return o, attn, np.concatenate([z, u1, u2], 0), rel  # the anchor end's features: see lang_unet.py
+        feat = np.concatenate([z, u1, u2], 0)  # the anchor end's and start relation's features: see lang_unet.py
+        if c.get("start_relation"):  # a score per card added to the start logits (model/start_relation.py)
+            o[0] += start_scores(p, states, emb, feat, x, s, f, self.centres, c["grid_cell"])
+        return o, attn, feat, rel
 
     def _coords(self, f: np.ndarray, o: np.ndarray) -> np.ndarray:
         """(2 maps, 2 xy, H, W) board point each cell stands for."""
