@@ -60,9 +60,11 @@ BUDGET_S = {
     "synthetic": {"lstm": 300, "lstm-cnn": 600, "lstm-cnn-sa": 600, "lstm-unet": 900, "rnn-noattn-noground": 120,
                   "lstm-attn-noground": 300, "lang-fcnet": 600, "lang-unet": 5300},
     "blocks": {"lstm": 120, "lstm-cnn": 300, "lstm-cnn-sa": 300, "lstm-unet": 600, "rnn-noattn-noground": 60,
-               "lstm-attn-noground": 200, "lang-fcnet": 300, "lang-unet": 1200},
+               "lstm-attn-noground": 200, "lang-fcnet": 900, "lang-unet": 1200},
 }
-MAX_EPOCHS = {"synthetic": 30, "blocks": 60}
+# epochs at most per row; the budgets bind first for all but Lang-FCNet on Blocks, which needs about
+# 100 epochs of 5-20 s (its start TA stalls near 94 % until one block's kind is learned)
+MAX_EPOCHS = {"synthetic": 30, "blocks": 200}
 # a row's own recipe where it differs from the defaults (the shipped weights' card gives why)
 RECIPE = {("synthetic", "lang-unet"): {"epochs": 40, "lr_schedule": "cosine", "max_val": 100_000}}
 SHIPPED_DIR = ROOT / "weights"  # weights/<dataset>-<model>.pt, loaded when --weights-dir has none

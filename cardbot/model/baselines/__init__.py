@@ -7,7 +7,7 @@ small so that each trains on a 2-core CPU in minutes (each module's docstring gi
 Weights with the synthetic vocabulary (90 words) and, measured on the shared 2-core machine
 (one thread, other jobs running), seconds per epoch of the 29,465 synthetic training examples
 (batch 64): lstm 70k (29 s), lstm-cnn 414k (102 s), lstm-cnn-sa 129k (98 s), lstm-unet 124k
-(250 s), rnn-noattn-noground 11k (8 s), lstm-attn-noground 158k (58 s), lang-fcnet 269k (62 s),
+(250 s), rnn-noattn-noground 11k (8 s), lstm-attn-noground 158k (58 s), lang-fcnet 168k (per-object layers since 2026-12-14; its epoch time not re-measured),
 lang-unet 700k (330 s timed alone; 570-740 s in the background run beside other jobs).
 """
 
