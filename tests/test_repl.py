@@ -179,6 +179,10 @@ def test_a_session_at_the_terminal(spawn, tmp_path):
     # Ctrl-C at the prompt throws the half-typed line away: the next line is read on its own
     p.send("move the card somewhere")
     p.expect("somewhere")
+    # a person's Ctrl-C comes long after the echo. One sent the instant the echo is seen may land
+    # while readline is still handling the keys, before it waits for input again, and Python then
+    # notices it only at the next key: the likely cause of one CI failure on a loaded machine
+    time.sleep(1.0)
     p.send("\x03")
     p.prompt()
     assert "cards seen" in p.line(":look")
