@@ -185,6 +185,7 @@ def markdown(cells: list[dict], args, hardware: str, total_s: float) -> str:
         else:
             row += [f"- / {ps[0]:.4f}", f"- / {ps[1]:.2f}"]
         lines.append("| " + " | ".join(row) + " |")
+    lines += ["", "## The paper's findings, checked on these numbers", ""] + findings(by)
     lines += ["", "## Training", "", "| Model | Dataset | Epochs | Time (s) | Budget (s) | Source |", "|---|---|---|---|---|---|"]
     for c in cells:
         src = (f"loaded {Path(c['loaded']).name}" if c["loaded"] else "no training" if c["seconds"] == 0
@@ -193,6 +194,29 @@ def markdown(cells: list[dict], args, hardware: str, total_s: float) -> str:
                      f"{c['budget_s'] if c['budget_s'] is not None else '-'} | {src} |")
     lines += ["", "Command: `python benchmarks/table1.py " + " ".join(sys.argv[1:]) + "`", ""]
     return "\n".join(lines)
+
+
+def findings(by: dict) -> list[str]:
+    """The paper's three claims about Table I, each stated with the cells it rests on (or why it
+    cannot be checked here)."""
+    def ta(dataset: str, name: str, point: str = "start"):
+        cell = by.get((dataset, name))
+        m = cell["metrics"][point] if cell else None
+        return None if m is None else 100 * m["ta"]
+
+    def claim(text: str, a, b, a_name: str, b_name: str, factor: float = 1.0) -> str:
+        if a is None or b is None:
+            return f"- {text}: not checked ({a_name} or {b_name} missing from this run)."
+        verdict = "holds" if a > factor * b else "does not hold"
+        return f"- {text}: {verdict} ({a_name} {a:.2f} % vs {b_name} {b:.2f} %)."
+
+    ground = [v for v in (ta("synthetic", "rnn-noattn-noground"), ta("synthetic", "lstm-attn-noground")) if v is not None]
+    return [claim("Grid beats list on synthetic (start TA)", ta("synthetic", "lang-unet"), ta("synthetic", "lang-fcnet"),
+                  "Lang-UNet", "Lang-FCNet"),
+            claim("The ungrounded models fail on synthetic (Lang-UNet more than twice the best of them)",
+                  ta("synthetic", "lang-unet"), max(ground) if ground else None, "Lang-UNet", "best NoGround", 2.0),
+            claim("Attention helps on Blocks end TA", ta("blocks", "lstm-attn-noground", "end"),
+                  ta("blocks", "rnn-noattn-noground", "end"), "LSTM-Attn-NoGround", "RNN-NoAttn-NoGround")]
 
 
 def main(argv: list[str] | None = None) -> None:

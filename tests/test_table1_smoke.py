@@ -42,6 +42,7 @@ def test_smoke_writes_every_row_beside_the_paper(tmp_path, shared_dir):
     t1.main(args)
     text = out.read_text()
     assert "SMOKE" in text
+    assert text.count("holds (") + text.count("does not hold (") == 3  # the three findings, each checked
     results = text.split("## Training")[0]
     rows = {line.split(" | ")[0].lstrip("| "): line for line in results.splitlines() if line.startswith("| ")}
     for name in MODELS:
