@@ -125,9 +125,13 @@ def run_cell(name: str, dataset: str, data_dir: Path, eval_split: str, args, wei
 def _is_project_model(path: Path) -> bool:
     """weights/blocks-lang-unet.pt is the assistant's own Blocks model (a cardbot-lang-unet
     checkpoint, weights/README.md), not a baseline checkpoint: the Blocks Lang-UNet row is it."""
-    from cardbot.model.checkpoint import FORMAT, read_checkpoint
+    from cardbot.model.checkpoint import WeightsError, read_checkpoint
 
-    return read_checkpoint(path).get("format") == FORMAT
+    try:
+        read_checkpoint(path)  # checks the format
+    except WeightsError:
+        return False  # a baseline checkpoint (or no checkpoint at all: T.load says so)
+    return True
 
 
 def _project_model_cell(name: str, dataset: str, path: Path, data_dir: Path, eval_split: str) -> dict:

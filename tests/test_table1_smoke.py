@@ -99,3 +99,13 @@ def test_a_row_cut_off_mid_training_is_resumed_then_loaded(tmp_path):
     t1.main(args + ["--out", str(tmp_path / "b.md")])
     (again,) = json.loads((tmp_path / "b.json").read_text())["cells"]
     assert again["loaded"] == str(row) and again["metrics"] == cell["metrics"]
+
+
+def test_shipped_rows_are_told_apart_by_format():
+    """The Blocks Lang-UNet row is the project's own model; the synthetic one is a baseline checkpoint."""
+    t1 = _table1()
+    weights = SCRIPT.parents[1] / "weights"
+    if not (weights / "blocks-lang-unet.pt").is_file() or not (weights / "synthetic-lang-unet.pt").is_file():
+        pytest.skip("shipped weights missing")
+    assert t1._is_project_model(weights / "blocks-lang-unet.pt")
+    assert not t1._is_project_model(weights / "synthetic-lang-unet.pt")
