@@ -43,6 +43,7 @@ import torch  # noqa: E402
 from cardbot.model.baselines import MODELS, TITLES  # noqa: E402
 from cardbot.model.baselines import train as T  # noqa: E402
 from cardbot.model.baselines.data import encode, load_split  # noqa: E402
+from cardbot.model.checkpoint import is_lang_unet_checkpoint  # noqa: E402
 
 # The paper's Table I: (start MSE, start TA %, end MSE, end TA %) on Blocks; (start MSE, start TA %) synthetic
 PAPER_BLOCKS = {"center": (0.3130, 1.28, 0.3130, 1.28), "random": (1.4379, 0.28, 1.0118, 0.14),
@@ -95,7 +96,8 @@ def run_cell(name: str, dataset: str, data_dir: Path, eval_split: str, args, wei
         resume = False
     elif not resume and not path.is_file() and not smoke and args.shipped and shipped.is_file():
         path = shipped
-        if _is_project_model(shipped):
+        if is_lang_unet_checkpoint(shipped):  # weights/blocks-lang-unet.pt: the assistant's own Blocks model
+            # (weights/README.md), not a baseline checkpoint: the Blocks Lang-UNet row is it
             return _project_model_cell(name, dataset, shipped, data_dir, eval_split)
     if path.is_file() and not resume and not args.retrain:
         model, vocab, meta = T.load(path)
@@ -120,18 +122,6 @@ def run_cell(name: str, dataset: str, data_dir: Path, eval_split: str, args, wei
     budget = None if smoke or not getattr(model, "trainable", True) else BUDGET_S[dataset].get(name)
     return {"model": name, "dataset": dataset, "eval_split": eval_split, "metrics": metrics,
             "budget_s": budget, "start_by_template": by_template, **info}
-
-
-def _is_project_model(path: Path) -> bool:
-    """weights/blocks-lang-unet.pt is the assistant's own Blocks model (a cardbot-lang-unet
-    checkpoint, weights/README.md), not a baseline checkpoint: the Blocks Lang-UNet row is it."""
-    from cardbot.model.checkpoint import WeightsError, read_checkpoint
-
-    try:
-        read_checkpoint(path)  # checks the format
-    except WeightsError:
-        return False  # a baseline checkpoint (or no checkpoint at all: T.load says so)
-    return True
 
 
 def _project_model_cell(name: str, dataset: str, path: Path, data_dir: Path, eval_split: str) -> dict:

@@ -107,5 +107,5 @@ def test_shipped_rows_are_told_apart_by_format():
     weights = SCRIPT.parents[1] / "weights"
     if not (weights / "blocks-lang-unet.pt").is_file() or not (weights / "synthetic-lang-unet.pt").is_file():
         pytest.skip("shipped weights missing")
-    assert t1._is_project_model(weights / "blocks-lang-unet.pt")
-    assert not t1._is_project_model(weights / "synthetic-lang-unet.pt")
+    assert t1.is_lang_unet_checkpoint(weights / "blocks-lang-unet.pt")
+    assert not t1.is_lang_unet_checkpoint(weights / "synthetic-lang-unet.pt")

@@ -13,7 +13,7 @@ import subprocess
 from dataclasses import dataclass
 from pathlib import Path
 
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Callable
 
 from ..errors import CardbotError
 from ..language import Vocabulary
@@ -72,17 +72,37 @@ def save_checkpoint(ckpt: dict, path: Path) -> None:
     os.replace(tmp, path)
 
 
-def read_checkpoint(path: Path) -> dict:
+def load_torch_file(path: Path, error: type[CardbotError], missing: str, unreadable: Callable[[Exception], str]):
+    """torch.load (weights only, on the CPU) of one of cardbot's files: error(missing) when there
+    is no file, error(unreadable(e)) when torch cannot read it. The caller checks the format."""
     path = Path(path)
     if not path.is_file():
-        raise WeightsError(f"weights file {path} not found; train one with `cardbot train blocks` or pass --weights")
+        raise error(missing)
     import torch
 
     try:
-        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+        return torch.load(path, map_location="cpu", weights_only=True)
     except Exception as e:  # torch raises many kinds (pickle, zip, EOF); all mean "not ours"
+        raise error(unreadable(e)) from None
+
+
+def is_lang_unet_checkpoint(path: Path) -> bool:
+    """Whether the file says it is a cardbot Lang-UNet checkpoint (any version); False for a
+    missing or unreadable file or another format (a baseline's)."""
+    try:
+        ckpt = load_torch_file(path, WeightsError, "", lambda e: "")
+    except WeightsError:
+        return False
+    return isinstance(ckpt, dict) and ckpt.get("format") == FORMAT
+
+
+def read_checkpoint(path: Path) -> dict:
+    def unreadable(e: Exception) -> str:
         first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
-        raise WeightsError(f"{path} is not a loadable weights file ({first[:120]}); retrain or re-download it") from None
+        return f"{path} is not a loadable weights file ({first[:120]}); retrain or re-download it"
+
+    ckpt = load_torch_file(path, WeightsError, f"weights file {path} not found; train one with `cardbot train blocks` "
+                           "or pass --weights", unreadable)
     if not isinstance(ckpt, dict) or ckpt.get("format") != FORMAT:
         raise WeightsError(f"{path} is not a cardbot Lang-UNet checkpoint (no format '{FORMAT}')")
     if ckpt.get("version") != VERSION:

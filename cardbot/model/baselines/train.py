@@ -20,7 +20,7 @@ import torch
 from ...errors import BadInput, CardbotError
 from ...evaluate import point_metrics
 from ...language import Vocabulary
-from ..checkpoint import save_checkpoint
+from ..checkpoint import is_lang_unet_checkpoint, load_torch_file, save_checkpoint
 from . import MODELS
 from .common import Batch, ModelSpec
 from .data import build_vocab, encode, load_split, spec_for
@@ -300,13 +300,8 @@ def _read_resume(path: Path) -> dict:
 
 def _read(path: Path, fmt: str, what: str, missing: str, fix: str) -> dict:
     """A torch file of ours (format fmt, this VERSION), or BaselineWeightsError saying what to do."""
-    path = Path(path)
-    if not path.is_file():
-        raise BaselineWeightsError(f"{path} not found{missing}")
-    try:
-        obj = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:  # torch raises many kinds (pickle, zip, EOF); all mean "not ours"
-        raise BaselineWeightsError(f"{path} is not a loadable {what} ({type(e).__name__}); {fix}") from None
+    obj = load_torch_file(path, BaselineWeightsError, f"{path} not found{missing}",
+                          lambda e: f"{path} is not a loadable {what} ({type(e).__name__}); {fix}")
     if not isinstance(obj, dict) or obj.get("format") != fmt or obj.get("version") != VERSION:
         raise BaselineWeightsError(f"{path} is not a cardbot baseline {what} (format {fmt} v{VERSION})")
     return obj
@@ -339,24 +334,18 @@ def load(path: Path) -> tuple[torch.nn.Module, Vocabulary, dict]:
 def load_any(path: Path, dataset: str) -> tuple[torch.nn.Module, Vocabulary, dict]:
     """A baseline checkpoint, or a plain cardbot Lang-UNet checkpoint whose identity channels fit
     the dataset (12 kinds for synthetic), wrapped as the "lang-unet" model."""
-    path = Path(path)
-    if path.is_file():
-        try:
-            head = torch.load(path, map_location="cpu", weights_only=True)
-        except Exception:  # not a torch file at all: `load` gives the message
-            head = None
-        if isinstance(head, dict) and head.get("format") == "cardbot-lang-unet":
-            from ..checkpoint import load_model
-            from .pipelined import LangUNetModel
+    if is_lang_unet_checkpoint(path):  # anything else (or nothing at all): `load` gives the message
+        from ..checkpoint import load_model
+        from .pipelined import LangUNetModel
 
-            loaded = load_model(path)
-            spec = spec_for(dataset, loaded.vocab)
-            if loaded.model.config.n_identities != spec.n_identities:
-                raise BaselineWeightsError(f"{path} has {loaded.model.config.n_identities} identity channels; "
-                                           f"{dataset} scenes need {spec.n_identities}")
-            model = LangUNetModel(spec, loaded.model.config)
-            model.net = loaded.model
-            return model.eval(), loaded.vocab, {"model": "lang-unet", **loaded.meta}
+        loaded = load_model(path)
+        spec = spec_for(dataset, loaded.vocab)
+        if loaded.model.config.n_identities != spec.n_identities:
+            raise BaselineWeightsError(f"{path} has {loaded.model.config.n_identities} identity channels; "
+                                       f"{dataset} scenes need {spec.n_identities}")
+        model = LangUNetModel(spec, loaded.model.config)
+        model.net = loaded.model
+        return model.eval(), loaded.vocab, {"model": "lang-unet", **loaded.meta}
     model, vocab, meta = load(path)
     if meta.get("dataset") != dataset:
         raise BaselineWeightsError(f"{path} was trained on {meta.get('dataset')!r}, not {dataset!r}")
