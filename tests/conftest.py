@@ -24,6 +24,14 @@ def shared_dir() -> Path:
     return SHARED
 
 
+def pytest_configure(config):
+    """The Ctrl-C tests need SIGINT to raise: a runner started as a background job inherits it ignored."""
+    import signal
+
+    if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+
+
 DEFAULT_WATCHDOG_S = 300  # no test may hang the suite; a module can set a tighter WATCHDOG_S
 
 

@@ -116,3 +116,22 @@ def test_simulate_runs_standalone_and_stock_pydobot_connects(tmp_path):
         proc.send_signal(signal.SIGINT)
         out, err = proc.communicate(timeout=20)
     assert proc.returncode == 0 and "simulator stopped" in err and not link.exists()
+
+
+def test_ctrl_c_stops_a_command_started_with_sigint_ignored(tmp_path):
+    """A shell's background job inherits SIGINT ignored; cardbot still stops on Ctrl-C."""
+    link = tmp_path / "dobot"
+    proc = subprocess.Popen([sys.executable, "-c", APP_SCRIPT, "arm", "simulate", "--link", str(link)],
+                            cwd=ROOT, env=os.environ | {"PYTHONPATH": str(ROOT)},
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+    try:
+        assert proc.stdout.readline().strip().startswith("/dev/pts/")
+    finally:
+        proc.send_signal(signal.SIGINT)
+        try:
+            _, err = proc.communicate(timeout=20)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            raise AssertionError("Ctrl-C did not stop a command started with SIGINT ignored") from None
+    assert proc.returncode == 0 and "simulator stopped" in err

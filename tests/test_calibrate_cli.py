@@ -117,15 +117,14 @@ class Terminal:
     def wait(self, timeout_s=30.0) -> int:
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
-            try:
-                chunk = os.read(self.fd, 4096)
-                self.text += chunk.decode("utf-8", "replace")
-            except OSError:
-                pass
+            if select.select([self.fd], [], [], 0.05)[0]:  # a bare read would block on a silent program
+                try:
+                    self.text += os.read(self.fd, 4096).decode("utf-8", "replace")
+                except OSError:
+                    pass
             pid, status = os.waitpid(self.pid, os.WNOHANG)
             if pid:
                 return os.waitstatus_to_exitcode(status)
-            time.sleep(0.05)
         os.kill(self.pid, 9)
         raise AssertionError("the program did not exit")
 

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import os
+import signal
 import sys
+import threading
 
 import typer
 from rich.console import Console
@@ -26,10 +28,19 @@ def debug_enabled() -> bool:
     return os.environ.get("CARDBOT_DEBUG", "") not in ("", "0")
 
 
+def ctrl_c_interrupts() -> None:
+    """Make Ctrl-C raise KeyboardInterrupt even where SIGINT was inherited as ignored (a job a
+    non-interactive shell put in the background): Python keeps an ignored SIGINT, and then
+    Ctrl-C would not stop the arm."""
+    if threading.current_thread() is threading.main_thread() and signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+
+
 class CardbotGroup(TyperGroup):
     """A command group that turns expected errors into one red line and an exit code."""
 
     def invoke(self, ctx: typer.Context):
+        ctrl_c_interrupts()
         try:
             return super().invoke(ctx)
         except CardbotError as e:
