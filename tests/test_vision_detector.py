@@ -170,3 +170,19 @@ def test_a_callable_calibration_works_like_its_homography(golden):
     for a, b in zip(again, dets):
         assert np.allclose(a.center_px, b.center_px, atol=0.05)
         assert np.allclose(a.center_mm, b.center_mm, atol=0.1)
+
+
+def test_a_tinted_white_card_is_a_card_and_a_coloured_note_is_not():
+    """Coloured light: the brightest card is blown out (no tint left) while another still shows
+    the light's purple; both are cards. A yellow note of a card's size is not."""
+    from cardbot.vision import segment
+
+    img = np.zeros((600, 900, 3), np.uint8)
+    img[:] = (150, 60, 140)  # purple cloth (BGR)
+    img = np.clip(img + np.random.default_rng(0).normal(0, 4, img.shape), 0, 255).astype(np.uint8)
+    for centre_px, colour in (((200, 300), (255, 255, 255)), ((450, 300), (235, 190, 235)), ((700, 300), (60, 215, 240))):
+        cv2.fillPoly(img, [cv2.boxPoints((centre_px, (126, 176), 10)).astype(np.int32)], colour, lineType=cv2.LINE_AA)
+    lab = segment.light_chroma(img)
+    assert segment.white_cast(lab) < 20 < segment.unclipped_cast(lab)
+    found = sorted(round(d.center_px[0]) for d in detect(img, np.diag([0.5, 0.5, 1.0])))  # 2 px per mm
+    assert len(found) == 2 and abs(found[0] - 200) <= 2 and abs(found[1] - 450) <= 2

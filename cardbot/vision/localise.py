@@ -29,7 +29,7 @@ from .outline import (GOOD_FILL, MAX_AREA_FRAC, MIN_AREA_FRAC, WORK_LONG_SIDE_PX
                       angles_ok, same_place)
 from .quad_fit import contour_areas, order_clockwise, poly_area, refine_quad, touches_border
 from .region_candidates import region_candidates
-from .segment import grey_blur_of, light_chroma, region_masks, white_cast
+from .segment import grey_blur_of, light_chroma, region_masks, unclipped_cast, white_cast
 from .snap import judge, snap_all
 
 __all__ = ["CardQuad", "find_card_quads", "order_clockwise", "refine_quad"]
@@ -86,7 +86,8 @@ def find_card_quads(image_bgr: np.ndarray, h_img_to_table: np.ndarray | None = N
     cast = white_cast(lab)
     blur = grey_blur_of(lab)
     face, filled, masks = region_masks(lab, cast, blur)
-    ctx = FrameContext(scale, (sw, sh), (w, h), face, filled, small, lab, cast, h_img_to_table, card_size_mm, blur)
+    ctx = FrameContext(scale, (sw, sh), (w, h), face, filled, small, lab, cast, h_img_to_table, card_size_mm, blur,
+                       unclipped_cast(lab))
     coarse: list[CardQuad] = []
     seen: list[tuple] = []  # (bounding box, area) of the regions already looked at
     for mask in masks:

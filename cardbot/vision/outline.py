@@ -47,6 +47,7 @@ class FrameContext:
     h_img_to_table: np.ndarray | None
     card_size_mm: tuple[float, float]
     grey_blur: np.ndarray | None = None  # (h, w) uint8 lab[..., 0] after a 3x3 Gaussian (shared by two stages)
+    margin_cast: float | None = None  # the tint a card's margin may show (segment.unclipped_cast); None: cast
 
     def face_test(self, pts_px: np.ndarray) -> np.ndarray:
         p = np.round(np.asarray(pts_px) * self.scale).astype(int)

@@ -16,6 +16,7 @@ from .quad_fit import contour_areas
 
 CHROMA_WEIGHT = 1.2  # how much colourfulness (max - min channel) counts against whiteness
 MAX_CAST = 30.0  # the most colour cast (max - min channel) that a light gives a white card
+CLIPPED_L = 245  # a grey level above which a white pixel has lost its tint to clipping
 MAX_HOLE_FRAC = 0.25  # a hole in the face mask larger than this share of the frame is table, not a card's picture
 
 
@@ -39,6 +40,23 @@ def white_cast(lab: np.ndarray) -> float:
     bright = sub[:, :, 0] > npfast.percentile(sub[:, :, 0], 90)
     cast = float(np.median(sub[:, :, 1][bright])) if np.any(bright) else 0.0
     return min(cast, MAX_CAST)  # a frame whose brightest parts are coloured has no white to read
+
+
+def unclipped_cast(lab: np.ndarray) -> float:
+    """Median chroma of the brightest tenth of the frame's pixels that are not blown out.
+
+    A coloured light tints a white card in proportion to its brightness, except where the
+    card is so bright that every channel clips: there the tint is gone. When the light
+    varies across the table, the brightest tenth (white_cast) can all be clipped while the
+    cards in the dimmer part still carry the full tint."""
+    sub = lab[::4, ::4]
+    light = sub[:, :, 0]
+    ok = light < CLIPPED_L
+    if not np.any(ok):
+        return 0.0
+    bright = ok & (light > npfast.percentile(light[ok], 90))
+    cast = float(np.median(sub[:, :, 1][bright])) if np.any(bright) else 0.0
+    return min(cast, MAX_CAST)
 
 
 def _face_mask(lab: np.ndarray, cast: float) -> tuple:

@@ -108,7 +108,8 @@ def _margin_is_card(quad_px: np.ndarray, ctx: FrameContext, support: float, need
     rows = np.minimum(np.maximum(both[:, 1], 0), sh - 1)
     vals = ctx.lab[rows, cols]  # (72, 2) uint8 lightness, chroma
     inner, outer = vals[:36], vals[36:]
-    if _median_u8(inner[:, 1]) > ctx.cast + 30:
+    cast = ctx.cast if ctx.margin_cast is None else max(ctx.cast, ctx.margin_cast)
+    if _median_u8(inner[:, 1]) > cast + 30:
         return False
     if not need_contrast:
         return True
