@@ -260,3 +260,47 @@ def test_weight_average_is_saved_and_resumes_exactly(tmp_path):
     b = torch.load(paths_for(split)[1], weights_only=True)
     for k in last["ema"]["state_dict"]:
         assert torch.equal(last["ema"]["state_dict"][k], b["ema"]["state_dict"][k]), k
+
+
+def test_distill_loss_is_the_kl_of_the_heat_maps():
+    from cardbot.training.loop import distill_loss
+
+    a = torch.randn(3, 2, 4, 4)
+    has_end = torch.tensor([True, True, False])
+    assert distill_loss(a, a, has_end).item() == pytest.approx(0.0, abs=1e-6)
+    # log-probabilities (an ensemble's maps) are the same teacher as the raw logits
+    assert distill_loss(a, torch.log_softmax(a.flatten(2), -1).view_as(a), has_end).item() == pytest.approx(0.0, abs=1e-6)
+    b = a.clone()
+    b[2, 1] += torch.randn(4, 4)  # an end map where there is no end: not counted
+    assert distill_loss(b, a, has_end).item() == pytest.approx(0.0, abs=1e-6)
+    b[0, 1] += torch.randn(4, 4)
+    assert distill_loss(b, a, has_end).item() > 0.01
+
+
+@pytest.mark.slow
+def test_distillation_pulls_the_model_towards_its_teacher(tmp_path):
+    from cardbot.errors import ConfigError
+    from cardbot.model.grid import rasterise
+    from cardbot.training.loop import distill_loss
+
+    train_file, dev_file = make_files(tmp_path, n_train=6, n_dev=2)
+    tr, dev = load_blocks(train_file), load_blocks(dev_file)
+    teacher_path = tmp_path / "teacher" / "m.pt"
+    train(tr, dev, teacher_path, tiny_config(epochs=6, lr=1e-2, warmup_epochs=0.0, seed=3), progress=False)
+    runs = {}
+    for name, kw in (("plain", {}), ("distilled", dict(distill_from=str(teacher_path), distill_weight=5.0))):
+        train(tr, dev, tmp_path / name / "m.pt", tiny_config(epochs=4, lr=1e-2, warmup_epochs=0.0, **kw), progress=False)
+        runs[name] = load_model(paths_for(tmp_path / name / "m.pt")[0])
+    teacher = load_model(teacher_path)
+    data, _ = encode(dev, teacher.vocab, teacher.model.config.n_identities)
+    x, s, f = rasterise(teacher.model.config.grid(), data.scene)
+    with torch.no_grad():
+        want = teacher.model(data.tokens, data.token_mask, x, s, f).logits
+        kl = {k: distill_loss(r.model(data.tokens, data.token_mask, x, s, f).logits, want, data.has_end).item()
+              for k, r in runs.items()}
+    assert kl["distilled"] < 0.8 * kl["plain"], kl
+
+    other = [e for e in tr if "left" not in e.instruction][:3]  # another train set: other words
+    with pytest.raises(ConfigError, match="vocabulary"):
+        train(other, dev, tmp_path / "bad" / "m.pt", tiny_config(epochs=1, distill_from=str(teacher_path),
+                                                                 distill_weight=1.0), progress=False)

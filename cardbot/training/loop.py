@@ -42,6 +42,8 @@ class TrainConfig:
     ema_decay: float = 0.0  # > 0: keep an exponential moving average of the weights (per step, this
     #                         decay); it is what is evaluated on dev, selected and saved (0 = off)
     grad_clip: float = 5.0
+    distill_from: str = ""  # a trained checkpoint (an ensemble, say) whose heat maps the model also learns
+    distill_weight: float = 0.0  # weight of KL(teacher || model) on the start and end heat maps
     train_only: str = ""  # train only the parameters whose names start with this (e.g. "anchor_end."
     #                       to add the anchor end to a trained model and leave the rest as it was)
     seed: int = 0
@@ -70,7 +72,8 @@ def build_vocab(train: Sequence[Example], n_identities: int, min_count: int = 1)
 
 
 def loss_fn(out: LangUNetOutput, batch: EncodedSet, model: LangUNet, ce_weight: float,
-            end_smoothing: float = 0.0) -> torch.Tensor:
+            end_smoothing: float = 0.0, teacher_logits: torch.Tensor | None = None,
+            distill_weight: float = 0.0) -> torch.Tensor:
     has_end = batch.has_end.float()  # (B,)
     l_start = (out.start - batch.start).abs().sum(1)  # (B,) MAE over x and y
     l_end = (out.end - batch.end).abs().sum(1) * has_end  # (B,) masked where there is no end
@@ -90,10 +93,35 @@ def loss_fn(out: LangUNetOutput, batch: EncodedSet, model: LangUNet, ce_weight: 
             # the label's own cell must point at the label: trains the sub-cell offset directly
             at = out.end_coords.reshape(b, 2, -1).gather(2, cells[1][:, None, None].expand(b, 2, 1))[..., 0]  # (B, 2)
             loss = loss + ce_weight * ((at - batch.end).abs().sum(1) * has_end).sum() / b
+    if teacher_logits is not None and distill_weight > 0:
+        loss = loss + distill_weight * distill_loss(out.logits, teacher_logits, batch.has_end)
     if out.anchor is not None:  # config.end_anchor: the second end and its gate
         loss = loss + anchor_end_loss(out.anchor, out.end, batch.end, batch.has_end,
                                       model.anchor_end.steps) / len(batch)
     return loss
+
+
+def distill_loss(logits: torch.Tensor, teacher_logits: torch.Tensor, has_end: torch.Tensor) -> torch.Tensor:
+    """Mean over the batch of KL(teacher || model) of the start map plus, where there is an end,
+    the end map; logits (B, 2, H, W) of either (log-probabilities work too: they are renormalised)."""
+    b = logits.shape[0]
+    log_p = torch.log_softmax(logits.reshape(b, 2, -1), -1)  # (B, 2, HW)
+    log_t = torch.log_softmax(teacher_logits.reshape(b, 2, -1), -1)
+    kl = (log_t.exp() * (log_t - log_p)).sum(-1)  # (B, 2)
+    return (kl[:, 0] + kl[:, 1] * has_end.float()).sum() / b
+
+
+def load_teacher(path: Path, vocab: Vocabulary, device: torch.device):
+    """The frozen teacher model of distill_from; it must read sentences with the same words."""
+    from ..model.checkpoint import load_model
+
+    loaded = load_model(Path(path))
+    if tuple(loaded.vocab.words) != tuple(vocab.words):
+        raise ConfigError(f"distill_from {path}: its vocabulary differs from this run's; train the teacher "
+                          "on the same train set")
+    for p in loaded.model.parameters():
+        p.requires_grad_(False)
+    return loaded.model.to(device).eval()
 
 
 class WeightAverage:
@@ -189,6 +217,7 @@ def train(train_examples: Sequence[Example], dev_examples: Sequence[Example], ou
     trained = [p for p in model.parameters() if p.requires_grad]
     if not trained:
         raise ConfigError(f"train_only={cfg.train_only!r} matches no parameter of the model")
+    teacher = load_teacher(Path(cfg.distill_from), vocab, device) if cfg.distill_from and cfg.distill_weight > 0 else None
     opt = torch.optim.Adam(trained, lr=cfg.lr, weight_decay=cfg.weight_decay)
     gen = torch.Generator().manual_seed(cfg.seed * 1000 + rank)
     epoch0, best, history, seconds = 0, -1.0, [], 0.0
@@ -236,8 +265,14 @@ def train(train_examples: Sequence[Example], dev_examples: Sequence[Example], ou
                     g["lr"] = _lr_at(cfg, epoch * steps_per_epoch + k, total_steps)
                 batch = augment(train_set.take(mine[k * cfg.batch_size:(k + 1) * cfg.batch_size]), gen)
                 x, s, f = rasterise(grid, batch.scene)
-                out_b = net(batch.tokens.to(device), batch.token_mask.to(device), x.to(device), s.to(device), f.to(device))
-                loss = loss_fn(out_b, _to(batch, device), model, cfg.ce_weight, cfg.end_smoothing)
+                inputs = (batch.tokens.to(device), batch.token_mask.to(device), x.to(device), s.to(device), f.to(device))
+                out_b = net(*inputs)
+                teacher_logits = None
+                if teacher is not None:
+                    with torch.no_grad():  # the teacher sees the same augmented batch
+                        teacher_logits = teacher(*inputs).logits
+                loss = loss_fn(out_b, _to(batch, device), model, cfg.ce_weight, cfg.end_smoothing,
+                               teacher_logits, cfg.distill_weight)
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
                 if cfg.grad_clip > 0:
