@@ -24,6 +24,9 @@ Scoring (each detection is matched to the nearest unmatched true card centre wit
 - identity accuracy: found counted cards whose code is right / found counted cards whose index
   is readable (not cut, visible_fraction >= 0.9); "unknown" counts as not right; the share of
   confidently wrong codes is reported too.
+- "occluded" flag: found counted cards not cut whose flag says what the scene knows (some card
+  lies on it); also the share with a card on them that the flag missed (the worse mistake: such
+  a card is not free to pick).
 - centre error: px between detected and true centre, found cards neither cut nor occluded.
 - scenes the renderer cannot draw within RENDER_MEMORY_BYTES (the renders run in short-lived
   child processes under that limit, as the machine is shared; without --cache they go to a
@@ -190,6 +193,10 @@ def run(n: int, cache: Path | None, render_only: bool = False, layout: str | Non
                 else:
                     c["id_wrong"] += 1
                     wrong.append((seed, t.code, d.card, round(d.confidence, 2)))
+            if counted and not t.cut:  # "occluded": some card lies on it (a card on top is not occluded)
+                c["occ_n"] += 1
+                c["occ_ok"] += ("occluded" in d.flags) == t.occluded
+                c["occ_missed"] += t.occluded and "occluded" not in d.flags
             if t.cut:
                 c["cut_found"] += 1
                 c["cut_flagged"] += "cut" in d.flags
@@ -202,6 +209,8 @@ def run(n: int, cache: Path | None, render_only: bool = False, layout: str | Non
         "identity_accuracy": c["id_ok"] / max(c["id_n"], 1),
         "identity_wrong": c["id_wrong"] / max(c["id_n"], 1),
         "identity_unknown": c["id_unknown"] / max(c["id_n"], 1),
+        "occluded_flag_right": c["occ_ok"] / max(c["occ_n"], 1),
+        "occluded_flag_missed": c["occ_missed"] / max(c["occ_n"], 1),
         "median_centre_error_px": statistics.median(errors) if errors else float("nan"),
         "p90_centre_error_px": float(np.percentile(errors, 90)) if errors else float("nan"),
         "median_time_ms": 1000 * statistics.median(times),
@@ -232,6 +241,8 @@ def write_report(res: dict, path: Path, command: str, pile: dict | None = None, 
              f"| identity accuracy (found, readable) | {res['identity_accuracy']:.4f} | >= 0.99 |",
              f"| confidently wrong identity | {res['identity_wrong']:.4f} | |",
              f"| reported unknown | {res['identity_unknown']:.4f} | |",
+             f"| \"occluded\" flag right (found, not cut) | {res['occluded_flag_right']:.4f} | |",
+             f"| a card lying on it, not flagged | {res['occluded_flag_missed']:.4f} | |",
              f"| median centre error | {res['median_centre_error_px']:.3f} px | < 1 px |",
              f"| 90th pct centre error | {res['p90_centre_error_px']:.3f} px | |",
              f"| median detect time per frame (wall) | {res['median_time_ms']:.1f} ms | <= 25 ms |",

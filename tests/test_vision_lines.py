@@ -147,3 +147,52 @@ def test_unknown_layouts_are_refused(layout):
 
     with pytest.raises(SceneError, match="pile"):
         random_scene(0, layout=layout)
+
+
+def test_the_card_on_top_is_told_from_the_one_under_it():
+    """B lies on A: A is flagged occluded and B, whose whole face shows, is not; A's index
+    corner under B is not read (B's outline crosses A with an edge, A's does not cross B)."""
+    from cardbot.vision.detector import detect
+
+    img, (a, b) = _overlapping_pair()
+    dets = detect(img, np.linalg.inv(_table_to_image()))
+    by_side = sorted(dets, key=lambda d: d.center_px[0])
+    assert len(by_side) == 2
+    under, top = by_side
+    assert np.hypot(*(np.asarray(under.center_px) - a.mean(0))) < 3 and np.hypot(*(np.asarray(top.center_px) - b.mean(0))) < 3
+    assert "occluded" in under.flags and "occluded" not in top.flags
+
+
+def test_stacking_reads_the_order_from_the_edges_even_for_two_whole_outlines():
+    """Two outlines both rebuilt whole (fill 1): only the edges tell which lies on top. Swapping
+    which card is drawn last swaps the answer; a busy picture under an outline is no edge."""
+    from cardbot.vision.detector import _occluded, _stacking
+    from cardbot.vision.localise import CardQuad
+
+    img, (a, b) = _overlapping_pair()
+    gray = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+    quads = [CardQuad(order_clockwise(q), 1.0, False, 1.0) for q in (a, b)]
+    on_top, maybe = _stacking(quads, [[1], [0]], gray)
+    assert on_top == [[1], []] and maybe == [[], []]
+    assert _occluded(quads, on_top, maybe) == [True, False]
+    assert _occluded(quads, [[], []], [[1], [0]]) == [False, False]  # order unknown, equally whole: neither
+
+    # A drawn over B instead: A's outline is the one that shows inside B
+    flipped = np.full_like(gray, 45)
+    cv2.fillPoly(flipped, [np.round(b).astype(np.int32)], 236)
+    cv2.polylines(flipped, [np.round(a).astype(np.int32)], True, 150, 2)  # A's edge (its shadow)
+    cv2.fillPoly(flipped, [np.round(a).astype(np.int32)], 232)
+    assert _stacking(quads, [[1], [0]], flipped)[0] == [[], [0]]
+
+    # noise inside B where A's outline runs: a picture, not an edge, so the order stays unknown
+    busy = np.full_like(gray, 45)
+    cv2.fillPoly(busy, [np.round(a).astype(np.int32)], 232)
+    cv2.fillPoly(busy, [np.round(b).astype(np.int32)], 236)
+    noise = np.random.default_rng(1).integers(0, 255, busy.shape, dtype=np.uint8)
+    inside_a = np.zeros_like(busy)
+    cv2.fillPoly(inside_a, [np.round(a).astype(np.int32)], 1)
+    inside_b = np.zeros_like(busy)
+    cv2.fillPoly(inside_b, [np.round(b).astype(np.int32)], 1)
+    both = (inside_a > 0) & (inside_b > 0)
+    busy[both] = noise[both]
+    assert _stacking(quads, [[1], [0]], busy)[0] == [[], []]

@@ -146,10 +146,57 @@ def _overlapping(quads: list[CardQuad]) -> list[list[int]]:
              and cv2.intersectConvexConvex(polys[i], polys[j])[0] > 0.02 * areas[i]] for i in range(len(quads))]
 
 
-def _occluded(quads: list[CardQuad], touching: list[list[int]]) -> list[bool]:
-    """A card is occluded when part of its outline is hidden, or a fuller card overlaps it
-    (touching: _overlapping(quads))."""
-    return [q.fill < 0.93 or any(quads[j].fill > q.fill for j in near) for q, near in zip(quads, touching)]
+def _occluded(quads: list[CardQuad], on_top: list[list[int]], maybe: list[list[int]]) -> list[bool]:
+    """A card is occluded when part of its outline is hidden, a card lies on it (on_top), or a
+    card that may lie on it (maybe: the order is not known) is fuller than it."""
+    return [q.fill < 0.93 or bool(above) or any(quads[j].fill > q.fill for j in unsure)
+            for q, above, unsure in zip(quads, on_top, maybe)]
+
+
+EDGE_STEP_PX = 2.0  # how far either side of an outline the grey levels are compared
+ON_TOP_RATIO = 1.5  # one card's outline must show this much more edge inside the other's to be on top
+
+
+def _edge_inside(quad: np.ndarray, other: np.ndarray, gray: np.ndarray) -> float | None:
+    """Median grey step across quad's outline where it runs inside other (a card's edge shows on
+    whatever lies under it, and not at all through a card lying on it); None if it hardly does."""
+    q = np.asarray(quad, np.float64)
+    t = np.linspace(0.0, 1.0, 48, endpoint=False)
+    a, b = q, q[_NEXT]
+    pts = (a[:, None, :] + t[None, :, None] * (b - a)[:, None, :]).reshape(-1, 2)  # (192, 2) along the sides
+    d = (b - a) / np.maximum(np.linalg.norm(b - a, axis=1, keepdims=True), 1e-9)
+    normal = np.repeat(np.stack([-d[:, 1], d[:, 0]], 1), len(t), axis=0)  # (192, 2)
+    inside = points_in_polygon(pts, np.asarray(other, np.float64))
+    if inside.sum() < 4:
+        return None
+    p, n = pts[inside], normal[inside]
+    h, w = gray.shape
+    def grey(xy):
+        c = np.clip(np.rint(xy).astype(int), 0, [w - 1, h - 1])
+        return gray[c[:, 1], c[:, 0]].astype(np.float32)
+    # signed: a real edge steps the same way all along (the card on top is lighter, or casts a
+    # shadow), while a picture or pips under the outline step either way
+    return float(abs(np.median(grey(p + EDGE_STEP_PX * n) - grey(p - EDGE_STEP_PX * n))))
+
+
+def _stacking(quads: list[CardQuad], touching: list[list[int]], gray: np.ndarray) -> tuple[list, list]:
+    """(on_top, maybe): for each card, the overlapping cards known to lie on it (the top card's
+    edge crosses the one under it, whose own edge does not show through) and those whose order
+    the outlines do not tell."""
+    on_top: list[list[int]] = [[] for _ in quads]
+    maybe: list[list[int]] = [list(near) for near in touching]
+    pairs = {(min(i, j), max(i, j)) for i, near in enumerate(touching) for j in near}  # (touching is not symmetric)
+    for i, j in sorted(pairs):
+        e_i = _edge_inside(quads[i].corners_px, quads[j].corners_px, gray)
+        e_j = _edge_inside(quads[j].corners_px, quads[i].corners_px, gray)
+        if e_i is None or e_j is None:
+            continue
+        top, under = (i, j) if e_i > ON_TOP_RATIO * e_j + 2.0 else (j, i) if e_j > ON_TOP_RATIO * e_i + 2.0 else (-1, -1)
+        if top >= 0:
+            on_top[under].append(top)
+            maybe[under] = [k for k in maybe[under] if k != top]
+            maybe[top] = [k for k in maybe[top] if k != under]
+    return on_top, maybe
 
 
 # where a corner index lies on the upright card (card mm from that corner: x across, y down),
@@ -195,14 +242,19 @@ def detect(image_bgr: np.ndarray, image_to_table=None, *,
     ident = identifier if identifier is not None else load_identifier()
     quads = find_card_quads(image, h_img_to_table, card_size_mm)
     touching = _overlapping(quads)
-    occluded = _occluded(quads, touching)
+    if any(touching):
+        on_top, maybe = _stacking(quads, touching, cv2.cvtColor(image, cv2.COLOR_BGR2GRAY))
+    else:
+        on_top, maybe = [[] for _ in quads], touching
+    covering = [a + b for a, b in zip(on_top, maybe)]
+    occluded = _occluded(quads, on_top, maybe)
     uprights = [upright_corners(q.corners_px, h_img_to_table) for q in quads]
 
     # the top-left index first (all four corners when part of the card is hidden); the
     # opposite corner only where that first reading is not already sure (saves half the
     # network's work on a clear table). On a hidden card, no index that another card's outline
     # covers: it is hidden, or shows that card's own index (which lies on top is not always known)
-    which = [_visible_corners(uprights[i], [quads[j].corners_px for j in touching[i]], card_size_mm) if occ
+    which = [_visible_corners(uprights[i], [quads[j].corners_px for j in covering[i]], card_size_mm) if occ
              else CORNERS[:1] for i, occ in enumerate(occluded)]
     crops = [corner_crops(image, c, card_size_mm, w) for c, w in zip(uprights, which)]
     readings, probs = _read(ident, crops, min_confidence, keep_probs=True)
