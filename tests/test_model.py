@@ -184,6 +184,11 @@ def test_ensemble_checkpoint_round_trip_and_mean(tmp_path):
     save_checkpoint(make_checkpoint(LangUNet(other), vocab), tmp_path / "o.pt")
     with pytest.raises(WeightsError, match="another architecture"):
         ensemble_checkpoint([paths[0], tmp_path / "o.pt"])
+    # a file written before a config field existed is the same architecture as one with its default
+    old = torch.load(paths[1], weights_only=False)
+    del old["model_config"]["start_relation"]
+    torch.save(old, tmp_path / "old.pt")
+    assert ensemble_checkpoint([paths[0], tmp_path / "old.pt"])["members"] == 2
 
 
 def test_second_anchor_head_selects_a_third_object_map():

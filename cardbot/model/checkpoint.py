@@ -148,8 +148,10 @@ def ensemble_checkpoint(paths: list[Path], **overrides) -> dict:
     for p, ck in zip(paths[1:], ckpts[1:]):
         if int(ck.get("members", 1)) != 1:
             raise WeightsError(f"{p} is already an ensemble; combine single models")
-        a = {k: v for k, v in ckpts[0]["model_config"].items() if k not in _INFERENCE_FIELDS}
-        b = {k: v for k, v in ck["model_config"].items() if k not in _INFERENCE_FIELDS}
+        # compared as configs, so a file written before a field existed matches its default
+        a = {k: v for k, v in LangUNetConfig.from_dict(ckpts[0]["model_config"]).to_dict().items()
+             if k not in _INFERENCE_FIELDS}
+        b = {k: v for k, v in LangUNetConfig.from_dict(ck["model_config"]).to_dict().items() if k not in _INFERENCE_FIELDS}
         if a != b or ck["vocabulary"] != ckpts[0]["vocabulary"]:
             raise WeightsError(f"{p} has another architecture or vocabulary than {paths[0]}; they cannot be averaged")
     config = LangUNetConfig.from_dict({**ckpts[0]["model_config"], **overrides})
