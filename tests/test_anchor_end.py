@@ -165,3 +165,81 @@ def test_train_only_leaves_the_rest_of_a_warm_started_model_as_it_was(tmp_path):
     with pytest.raises(ConfigError, match="matches no parameter"):
         train(examples, dev, tmp_path / "none.pt", TrainConfig(epochs=1, train_only="nothing.", model=dict(TINY)),
               progress=False)
+
+
+@pytest.mark.parametrize("gate", [-5.0, 5.0])
+def test_numpy_network_matches_torch_with_named_anchors(gate):
+    torch.manual_seed(2)
+    cfg = LangUNetConfig(vocab_size=30, **{**TINY, "n_identities": 26}, end_anchor=True, anchor_named=True,
+                         start_relation=True)
+    model = LangUNet(cfg).eval()
+    with torch.no_grad():  # the named selection starts at zero: give it weights so its path matters
+        model.anchor_end.named_select.weight.normal_(0.0, 2.0)
+        model.anchor_end.named_select.bias.normal_(0.0, 1.0)
+        model.anchor_end.gate.bias.fill_(gate)
+    rng = np.random.default_rng(3)
+    objs = [SceneObject(tuple(rng.uniform(-0.8, 0.8, 2)), tuple(rng.random(26)), 0.15) for _ in range(6)]
+    tokens = np.array([3, 8, 2, 15, 4, 9, 11])
+    x, s, f = rasterise(cfg.grid(), scene_tensors([objs], 26))
+    with torch.no_grad():
+        ref = model(torch.tensor(tokens[None]), torch.ones(1, len(tokens), dtype=torch.bool), x, s, f)
+    net = NpLangUNet(cfg.to_dict(), [{k: v.numpy() for k, v in model.state_dict().items()}])
+    got = net(tokens, *rasterise_np(cfg.grid(), objs, 26))
+    np.testing.assert_allclose(got.end, ref.end[0].numpy(), atol=1e-5)
+    np.testing.assert_allclose(got.start, ref.start[0].numpy(), atol=1e-5)
+    if gate > 0:
+        assert got.end_mass == pytest.approx(float(ref.anchor.confidence[0]), abs=1e-5)
+
+
+def test_named_anchors_start_as_the_model_they_warm_start_from(tmp_path):
+    from cardbot.training.loop import _warm_start
+
+    torch.manual_seed(4)
+    old = LangUNet(LangUNetConfig(vocab_size=30, **TINY, end_anchor=True)).eval()
+    new = LangUNet(LangUNetConfig(vocab_size=30, **TINY, end_anchor=True, anchor_named=True)).eval()
+    _warm_start(new, {"state_dict": old.state_dict()}, tmp_path / "old.pt")
+    examples = _between_examples(8, 5)
+    from cardbot.training.encode import encode
+    from cardbot.language import Vocabulary
+
+    vocab = Vocabulary(("<pad>", "<unk>", "move", "block", "between", "and") + tuple(str(k) for k in range(1, 21)))
+    data, _ = encode(examples, vocab, 20)
+    x, s, f = rasterise(LangUNetConfig(**TINY).grid(), data.scene)
+    with torch.no_grad():
+        a = old(data.tokens, data.token_mask, x, s, f)
+        b = new(data.tokens, data.token_mask, x, s, f)
+    assert torch.equal(a.anchor.anchor_weights, b.anchor.anchor_weights) and torch.equal(a.end, b.end)
+    with pytest.raises(ValueError, match="needs end_anchor"):
+        LangUNet(LangUNetConfig(vocab_size=30, **TINY, anchor_named=True))
+
+
+def _between_examples(n: int, seed: int) -> list[Example]:
+    """"move block 3 between block 7 and block 12": the end is the middle of two named cards."""
+    rng = random.Random(seed)
+    out = []
+    while len(out) < n:
+        k = rng.randint(4, 6)
+        pos = [(rng.uniform(-0.6, 0.6), rng.uniform(-0.6, 0.6)) for _ in range(k)]
+        if any(abs(a[0] - b[0]) < P and abs(a[1] - b[1]) < P for i, a in enumerate(pos) for b in pos[i + 1:]):
+            continue
+        ids = rng.sample(range(1, 21), k)
+        a, b = rng.sample(range(1, k), 2)
+        end = ((pos[a][0] + pos[b][0]) / 2, (pos[a][1] + pos[b][1]) / 2)
+        objs = tuple(SceneObject(p, _one_hot(i - 1), 0.15) for p, i in zip(pos, ids))
+        out.append(Example(f"move block {ids[0]} between block {ids[a]} and block {ids[b]}", objs, pos[0], end))
+    return out
+
+
+@pytest.mark.slow
+def test_named_anchors_learn_the_middle_of_two_named_cards(tmp_path):
+    """The second card of "between A and B" is in no input map of the U-Net: chosen from the
+    features alone the middle is mostly wrong after a short run; named by its words it is found."""
+    from cardbot.training.loop import TrainConfig, train
+
+    ta = {}
+    for named in (False, True):
+        cfg = TrainConfig(epochs=10, batch_size=32, lr=5e-3, warmup_epochs=0.2, seed=0,
+                          model=dict(TINY, end_anchor=True, anchor_named=named))
+        r = train(_between_examples(640, 0), _between_examples(120, 1), tmp_path / f"{named}.pt", cfg, progress=False)
+        ta[named] = max(h["dev"]["end"]["ta"] for h in r["history"])
+    assert ta[True] >= 0.9 and ta[False] < 0.5, ta  # measured: 0.99 and 0.25

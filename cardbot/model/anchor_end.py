@@ -44,9 +44,19 @@ class AnchorEndOutput(NamedTuple):
 
 
 class AnchorEnd(nn.Module):
-    def __init__(self, feat_channels: int, rel_features: int, cell: float):
+    def __init__(self, feat_channels: int, rel_features: int, cell: float,
+                 named: tuple[int, int, int] | None = None):
+        """named: (BiLSTM features, embedding size, identity channels) to choose the two cards by
+        their words as well (LangUNetConfig.anchor_named); None: by the feature map alone."""
         super().__init__()
         self.anchor = nn.Conv2d(feat_channels, 2, 1)  # (B, 2 slots, H, W) logits
+        self.named_attend = self.named_select = None
+        if named is not None:
+            lstm_features, embed_dim, n_identities = named
+            self.named_attend = nn.Conv1d(lstm_features, 2, 3, padding=1)  # (B, 2 slots, T) token scores
+            self.named_select = nn.Linear(embed_dim, n_identities)  # a slot's words -> identity channels
+            nn.init.zeros_(self.named_select.weight)  # adds nothing at first: a warm start predicts as before
+            nn.init.zeros_(self.named_select.bias)
         self.table = nn.Linear(rel_features, 2)  # per slot: the table's centre as the anchor
         self.step = nn.Linear(rel_features, 2 * STEP_BINS)  # x and y steps
         self.gate = nn.Linear(rel_features, 1)
@@ -55,11 +65,17 @@ class AnchorEnd(nn.Module):
         self.register_buffer("steps", bins, persistent=False)  # (STEP_BINS,) board units
 
     def forward(self, feat: torch.Tensor, rel: torch.Tensor, occupied: torch.Tensor, positions: torch.Tensor,
-                hard: bool) -> AnchorEndOutput:
+                hard: bool, words: tuple | None = None) -> AnchorEndOutput:
         """feat (B, C, H, W); rel (B, R); occupied (B, H, W) bool; positions (B, 2, H, W) board xy of
-        the card in each cell (anything where no card is)."""
+        the card in each cell (anything where no card is); words (with named): BiLSTM outputs
+        (B, T, 2h), token embeddings (B, T, D), token mask (B, T) and X (B, N_o, H, W)."""
         b = feat.shape[0]
         cells = self.anchor(feat).flatten(2)  # (B, 2, HW)
+        if self.named_select is not None:
+            lstm, emb, token_mask, x = words
+            energy = self.named_attend(lstm.transpose(1, 2)).masked_fill(~token_mask[:, None, :], float("-inf"))
+            e = torch.einsum("bst,btd->bsd", torch.softmax(energy, -1), emb)  # (B, 2, D) each slot's words
+            cells = cells + torch.einsum("bnp,bsn->bsp", x.flatten(2), self.named_select(e))  # (B, 2, HW)
         cells = cells.masked_fill(~occupied.flatten(1)[:, None, :], float("-inf"))
         logits = torch.cat([cells, self.table(rel)[:, :, None]], -1)  # (B, 2, HW + 1)
         valid = torch.cat([occupied.flatten(1), occupied.new_ones(b, 1)], -1)  # (B, HW + 1)
@@ -109,16 +125,20 @@ def explain(candidates: torch.Tensor, valid: torch.Tensor, target: torch.Tensor,
 
 def anchor_end_loss(out: AnchorEndOutput, heat_end: torch.Tensor, target: torch.Tensor, has_end: torch.Tensor,
                     steps: torch.Tensor) -> torch.Tensor:
-    """Sum over the batch: cross-entropies towards the anchors and step that explain the label
-    (`explain`; only where some do: a Blocks end on the board's lattice may have none), and a
+    """Sum over the batch: cross-entropies towards the anchors (either slot order) and step that
+    explain the label (`explain`; only where some do: a Blocks end on the board's lattice may have none), and a
     logistic loss teaching the gate which end, this or the heat map's, is nearer the label."""
     with torch.no_grad():
         p, q, bins, rest = explain(out.candidates, out.valid, target, steps)
     explained = (rest < EXPLAINED).to(target.dtype)  # (B,)
-    logw = torch.log(out.anchor_weights.clamp_min(1e-12))  # (B, 2, K)
+    w = out.anchor_weights  # (B, 2, K)
     logs = torch.log(out.step_weights.clamp_min(1e-12))  # (B, xy, bins)
-    ce = -(logw[:, 0].gather(1, p[:, None])[:, 0] + logw[:, 1].gather(1, q[:, None])[:, 0]
-           + logs.gather(2, bins[:, :, None])[..., 0].sum(1))  # (B,)
+    # the end is the mean of the two slots, so either slot may hold either card of a pair
+    # ("between the 5 and the 9"): the likelihood sums both assignments
+    pq = w[:, 0].gather(1, p[:, None])[:, 0] * w[:, 1].gather(1, q[:, None])[:, 0]  # (B,)
+    qp = w[:, 0].gather(1, q[:, None])[:, 0] * w[:, 1].gather(1, p[:, None])[:, 0]
+    pair = torch.where(p == q, pq, pq + qp)
+    ce = -(torch.log(pair.clamp_min(1e-12)) + logs.gather(2, bins[:, :, None])[..., 0].sum(1))  # (B,)
     err_anchor = (out.end - target).abs().sum(1)  # (B,)
     err_heat = (heat_end.detach() - target).abs().sum(1)  # (B,)
     prefer = ((err_anchor.detach() < err_heat) & (explained > 0)).to(target.dtype)  # (B,)

@@ -51,6 +51,10 @@ class LangUNetConfig:
     end_anchor: bool = False  # a second end, exact by construction: the mean of one or two cards' positions
     #                          (or the table centre) plus a step in half pitches, with a gate choosing it
     #                          or the heat map's end (model/anchor_end.py)
+    anchor_named: bool = False  # the anchor end's two cards are also chosen by the words that name them (an
+    #                            attention per slot over the sentence, selecting identity channels), not only
+    #                            from the U-Net's features, which see the start and one anchor card
+    #                            ("between the 5 and the 9": the 9 is in no input map); needs end_anchor
     start_relation: bool = False  # a score per card added to the start logits, from the card layout relative to a
     #                              chosen reference card ("nearest the 7", "second from the left in the top row",
     #                              "just above the king"), weighed by the sentence (model/start_relation.py)

@@ -124,7 +124,10 @@ class LangUNet(nn.Module):
         self.out = nn.Conv2d(n_feat, n_out, 1)
         if c.end_anchor and c.tta_mirror:
             raise ValueError("end_anchor does not combine with tta_mirror")
-        self.anchor_end = AnchorEnd(n_feat + 2, n_rel, c.grid_cell) if c.end_anchor else None
+        if c.anchor_named and not c.end_anchor:
+            raise ValueError("anchor_named needs end_anchor")
+        named = (2 * c.lstm_hidden, c.embed_dim, c.n_identities) if c.anchor_named else None
+        self.anchor_end = AnchorEnd(n_feat + 2, n_rel, c.grid_cell, named) if c.end_anchor else None
         self.start_relation = (StartRelation(n_feat + 2, 2 * c.lstm_hidden, c.embed_dim, c.n_identities, c.grid_cell)
                                if c.start_relation else None)
         grid = c.grid()
@@ -141,10 +144,11 @@ class LangUNet(nn.Module):
         if self.anchor_end is None:
             logits, o, attn = self.score_maps(tokens, token_mask, x, s, f)
             return self.decode_maps(logits, o, attn, f)
-        o, attn, feat, rel = self._maps(tokens, token_mask, x, s, f, features=True)
+        o, attn, feat, rel, words = self._maps(tokens, token_mask, x, s, f, features=True)
         out = self.decode_maps(o[:, :2], o, attn, f)
         occupied, positions = cell_positions(self.centres, f, s, self.config.grid_cell)
-        a = self.anchor_end(feat, rel, occupied, positions, hard=not self.training)
+        named = (words[0], words[1], token_mask, x) if self.config.anchor_named else None
+        a = self.anchor_end(feat, rel, occupied, positions, hard=not self.training, words=named)
         end = out.end if self.training else torch.where((a.gate_logit > 0)[:, None], a.end, out.end)
         return out._replace(end=end, anchor=a)
 
@@ -171,10 +175,12 @@ class LangUNet(nn.Module):
 
     def _maps(self, tokens, token_mask, x, s, f, features: bool = False):
         """(raw head output (B, n_out, H, W), attention); with features, also the last feature map
-        with U1 and U2 (B, C' + 2, H, W) and the relation heads (B, (heads-2) * D) for the anchor end."""
+        with U1 and U2 (B, C' + 2, H, W), the relation heads (B, (heads-2) * D) and (BiLSTM outputs,
+        token embeddings) (None, None unless a head needs them) for the anchor end."""
         c = self.config
         b, _, h, w = x.shape
-        if self.start_relation is None:
+        states = emb = None
+        if self.start_relation is None and not c.anchor_named:
             heads, context, attn = self.encoder(tokens, token_mask)  # (B, heads, D), (B, heads, 2h), (B, heads, T)
         else:
             heads, context, attn, emb, states = self.encoder(tokens, token_mask, states=True)  # + (B, T, D), (B, T, 2h)
@@ -209,7 +215,7 @@ class LangUNet(nn.Module):
             occupied, positions = cell_positions(self.centres, f, s, c.grid_cell)
             r = self.start_relation(states, emb, token_mask, named, x, occupied, positions)
             o = torch.cat([o[:, :1] + r.scores.view(b, 1, h, w), o[:, 1:]], 1)
-        return (o, attn, named, rel_flat) if features else (o, attn)
+        return (o, attn, named, rel_flat, (states, emb)) if features else (o, attn)
 
     _MIRRORS = ((), (-1,), (-2,), (-1, -2))  # as given, mirrored in x, in y, in both
 

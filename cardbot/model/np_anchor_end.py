@@ -10,14 +10,25 @@ STEP_BINS, STEP_UNIT = 19, 0.5  # as model/anchor_end.py
 
 
 def anchor_end(p: Mapping[str, np.ndarray], feat: np.ndarray, rel: np.ndarray, s: np.ndarray, f: np.ndarray,
-               centres: np.ndarray, cell: float) -> tuple[np.ndarray, bool, float]:
+               centres: np.ndarray, cell: float, words: tuple | None = None) -> tuple[np.ndarray, bool, float]:
     """(end (2,) board, whether the gate chooses it over the heat map's end, the probability of
     the choice: both anchors and both steps).
 
     feat (C, H, W) the last feature map, rel (R,) the relation heads, S (1, H, W), F (2, H, W),
-    centres (2, H, W) the cell centres."""
+    centres (2, H, W) the cell centres; words (anchor_named): BiLSTM outputs (T, 2h), token
+    embeddings (T, D) and X (N_o, H, W)."""
     w, b = p["anchor_end.anchor.weight"][:, :, 0, 0], p["anchor_end.anchor.bias"]  # (2, C), (2,)
     cells = np.tensordot(w, feat, axes=(1, 0)).reshape(2, -1) + b[:, None]  # (2, HW)
+    if "anchor_end.named_select.weight" in p:
+        lstm, emb, x = words
+        aw, ab = p["anchor_end.named_attend.weight"], p["anchor_end.named_attend.bias"]  # (2, 2h, 3), (2,)
+        padded = np.pad(lstm, ((1, 1), (0, 0)))  # (T + 2, 2h)
+        t_len = lstm.shape[0]
+        energy = sum(padded[j:j + t_len] @ aw[:, :, j].T for j in range(aw.shape[-1])).T + ab[:, None]  # (2, T)
+        attn = np.exp(energy - energy.max(1, keepdims=True))
+        attn /= attn.sum(1, keepdims=True)
+        select = (attn @ emb) @ p["anchor_end.named_select.weight"].T + p["anchor_end.named_select.bias"]  # (2, N_o)
+        cells = cells + np.tensordot(select, x, axes=(1, 0)).reshape(2, -1)
     cells = np.where(s.reshape(1, -1) > 0, cells, -np.inf)  # only cells holding a card
     table = p["anchor_end.table.weight"] @ rel + p["anchor_end.table.bias"]  # (2,)
     logits = np.concatenate([cells, table[:, None]], 1)  # (2, HW + 1)

@@ -165,7 +165,7 @@ class NpLangUNet:
         feat = np.concatenate([z, u1, u2], 0)  # the anchor end's and start relation's features: see lang_unet.py
         if c.get("start_relation"):  # a score per card added to the start logits (model/start_relation.py)
             o[0] += start_scores(p, states, emb, feat, x, s, f, self.centres, c["grid_cell"])
-        return o, attn, feat, rel
+        return o, attn, feat, rel, (states, emb)
 
     def _coords(self, f: np.ndarray, o: np.ndarray) -> np.ndarray:
         """(2 maps, 2 xy, H, W) board point each cell stands for."""
@@ -185,11 +185,11 @@ class NpLangUNet:
         """tokens (T,) ids; X (N_o, H, W), S (1, H, W), F (2, H, W) float32."""
         total, first = None, None
         for p in self.states:
-            o, attn, feat, rel = self._maps(p, tokens, x, s, f)
+            o, attn, feat, rel, words = self._maps(p, tokens, x, s, f)
             logp = log_softmax(o[:2].reshape(2, -1), -1)  # (2, HW)
             total = logp if total is None else total + logp
-            first = first or (o, attn, feat, rel)
-        o, attn, feat, rel = first
+            first = first or (o, attn, feat, rel, words)
+        o, attn, feat, rel, (states, emb) = first
         prob = softmax(total / len(self.states), -1)  # (2, HW)
         coords = self._coords(f, o).reshape(2, 2, -1)  # (map, xy, HW)
         if self.c["decode"] == "softargmax":
@@ -200,7 +200,8 @@ class NpLangUNet:
         heat = prob.reshape(2, *x.shape[1:])
         end, mass = points[1], None
         if self.c.get("end_anchor"):  # one model (checked by the torch side's ensemble)
-            point, chosen, confidence = anchor_end(self.states[0], feat, rel, s, f, self.centres, self.c["grid_cell"])
+            point, chosen, confidence = anchor_end(self.states[0], feat, rel, s, f, self.centres, self.c["grid_cell"],
+                                                   (states, emb, x))
             end, mass = (point, confidence) if chosen else (end, None)
         return NpOutput(points[0], end, attn, heat[0], heat[1], mass)
 
