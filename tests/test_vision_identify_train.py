@@ -79,3 +79,16 @@ def test_freeze_bn_keeps_running_statistics(tmp_path):
         torch.testing.assert_close(sd[frozen][k], sd[base][k], rtol=0, atol=0)
     assert any(not torch.equal(sd[free][k], sd[base][k]) for k in stats)  # without the freeze they move
     assert any(not torch.equal(sd[frozen][k], sd[base][k]) for k in sd[base] if k.endswith("weight"))
+
+
+def test_max_blur_widens_the_blur_and_the_default_keeps_the_old_stream(bank):
+    def sharpness(crops):  # mean absolute grey step between neighbouring pixels
+        g = crops.astype(np.float32).mean(-1)
+        return float(np.abs(np.diff(g, axis=2)).mean())
+
+    old = make_batch(bank, np.random.default_rng(4), 60)
+    same = make_batch(bank, np.random.default_rng(4), 60, max_blur_px=1.0)
+    np.testing.assert_array_equal(old[0], same[0])  # earlier stages repeat exactly
+    blurred = make_batch(bank, np.random.default_rng(4), 60, max_blur_px=3.0)
+    np.testing.assert_array_equal(old[1], blurred[1])  # the same cards, only blurrier
+    assert sharpness(blurred[0]) < 0.85 * sharpness(old[0])

@@ -32,12 +32,13 @@ def add_to(train_app: typer.Typer) -> None:
         freeze_bn: Annotated[bool, typer.Option(
             help="Keep BatchNorm running statistics fixed (fine-tuning on a different data mix).")] = False,
         keep: Annotated[bool, typer.Option(help="Keep a copy of every evaluated checkpoint (OUT.stepN.pt).")] = False,
+        max_blur: Annotated[float, typer.Option(help="Camera blur of the training crops, drawn up to this std in px.")] = 1.0,
     ) -> None:
         """Train the rank/suit classifier on synthetic corner crops; checkpoints as it goes."""
         if steps < 1 or pool < 256 or styles < 1 or threads < 1 or synthetic < 0 or lr <= 0:
             raise BadInput("--steps, --styles and --threads must be >= 1, --pool >= 256, --synthetic >= 0, --lr > 0")
-        if not 0.0 <= hard <= 1.0 or suit_weight <= 0:
-            raise BadInput("--hard must be between 0 and 1 and --suit-weight > 0")
+        if not 0.0 <= hard <= 1.0 or suit_weight <= 0 or not 0.0 <= max_blur <= 5.0:
+            raise BadInput("--hard must be between 0 and 1, --suit-weight > 0 and --max-blur between 0 and 5 px")
         if init is not None and not init.is_file():
             raise BadInput(f"--init {init} does not exist; give a weights file written by this command")
         if out_path.suffix != ".pt":
@@ -46,7 +47,8 @@ def add_to(train_app: typer.Typer) -> None:
 
         config = TrainConfig(steps=steps, pool=pool, n_styles=styles, synthetic_per_card=synthetic, lr=lr,
                              init=str(init) if init else "", seed=seed, threads=threads,
-                             hard_fraction=hard, suit_weight=suit_weight, keep_checkpoints=keep, freeze_bn=freeze_bn)
+                             hard_fraction=hard, suit_weight=suit_weight, keep_checkpoints=keep, freeze_bn=freeze_bn,
+                             max_blur_px=max_blur)
         metrics = train(out_path, config, log=lambda line: err.print(line, markup=False, highlight=False))
         out.print(f"wrote {out_path}: validation {metrics}")
 

@@ -49,6 +49,8 @@ class TrainConfig:
     freeze_bn: bool = False  # fine-tuning: keep BatchNorm's running statistics as they are, so a
     # harder data mix does not shift the normalisation every other input is read through
     keep_checkpoints: bool = False  # also keep a copy per evaluation (out.stepN.pt), to select from
+    max_blur_px: float = 1.0  # camera blur drawn up to this std (camera px); the virtual tabletop's
+    # random cameras blur up to 1.4 px, and a real webcam out of focus more
 
 
 def random_face_style(rng: np.random.Generator):
@@ -118,7 +120,8 @@ def _jittered(points: np.ndarray, rng: np.random.Generator, sigma: float) -> np.
     return points + rng.normal(0, sigma, points.shape)
 
 
-def make_crop(bank: FaceBank, rng: np.random.Generator, hard: bool = False) -> tuple[np.ndarray, int, int]:
+def make_crop(bank: FaceBank, rng: np.random.Generator, hard: bool = False,
+              max_blur_px: float = 1.0) -> tuple[np.ndarray, int, int]:
     """One (H, W, 3) uint8 training crop and its (rank, suit) labels (NONE for no index).
     hard: a spade or club index at low resolution (1.2-3.0 px/mm), where the two suits differ
     by a few pixels (what the benchmarks' wrong readings look like)."""
@@ -188,7 +191,7 @@ def make_crop(bank: FaceBank, rng: np.random.Generator, hard: bool = False) -> t
         a = rng.uniform(0, 2 * math.pi)
         side = (xx - w / 2) * math.cos(a) + (yy - h / 2) * math.sin(a) > rng.normal(0, w / 4)
         cam = np.where(side[..., None], cam * rng.uniform(0.5, 0.85), cam)
-    sigma = rng.uniform(0, 1.0)
+    sigma = rng.uniform(0, max_blur_px)
     if sigma > 0.3:
         cam = cv2.GaussianBlur(cam, (0, 0), sigma)
     cam = cam + rng.normal(0, rng.uniform(0, 7), cam.shape)
@@ -210,10 +213,10 @@ def make_crop(bank: FaceBank, rng: np.random.Generator, hard: bool = False) -> t
 
 
 def make_batch(bank: FaceBank, rng: np.random.Generator, n: int,
-               hard_fraction: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+               hard_fraction: float = 0.0, max_blur_px: float = 1.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     # (n,) which crops are hard spade/club examples (no draw when off: older stages repeat exactly)
     hard = rng.random(n) < hard_fraction if hard_fraction > 0 else np.zeros(n, bool)
-    crops, ranks, suits = zip(*(make_crop(bank, rng, bool(h)) for h in hard))
+    crops, ranks, suits = zip(*(make_crop(bank, rng, bool(h), max_blur_px) for h in hard))
     return np.stack(crops), np.array(ranks), np.array(suits)
 
 
@@ -232,12 +235,13 @@ def train(out_path: Path, config: TrainConfig, log=print) -> dict:
     val_bank = FaceBank(max(2, config.n_styles // 6), config.seed + 10_000,
                         max(1, config.synthetic_per_card // 6) if config.synthetic_per_card else 0)  # unseen decks
     val_rng = np.random.default_rng(config.seed + 20_000)
-    val = make_batch(val_bank, val_rng, min(config.val_samples, config.pool))
+    blur = config.max_blur_px
+    val = make_batch(val_bank, val_rng, min(config.val_samples, config.pool), max_blur_px=blur)
     log(f"faces drawn ({len(bank.strips)} train, {len(val_bank.strips)} val) in {time.time() - t0:.0f} s")
     rng = np.random.default_rng(config.seed + 1)
-    pool_crops, pool_ranks, pool_suits = make_batch(bank, rng, config.pool, config.hard_fraction)
+    pool_crops, pool_ranks, pool_suits = make_batch(bank, rng, config.pool, config.hard_fraction, blur)
     # a hard validation set too: spade and club indices at low resolution, from the unseen decks
-    val_hard = make_batch(val_bank, val_rng, min(config.val_samples, config.pool) // 2, 1.0) \
+    val_hard = make_batch(val_bank, val_rng, min(config.val_samples, config.pool) // 2, 1.0, blur) \
         if config.hard_fraction > 0 else None
     log(f"pool of {config.pool} crops drawn ({time.time() - t0:.0f} s)")
     model = IndexNet()
@@ -255,7 +259,7 @@ def train(out_path: Path, config: TrainConfig, log=print) -> dict:
     for step in range(1, config.steps + 1):
         fresh = rng.integers(0, config.pool, config.refresh)
         pool_crops[fresh], pool_ranks[fresh], pool_suits[fresh] = make_batch(bank, rng, config.refresh,
-                                                                             config.hard_fraction)
+                                                                             config.hard_fraction, blur)
         pick = rng.integers(0, config.pool, config.batch)
         x = _tensor_augment(normalise_crops(torch.from_numpy(pool_crops[pick])), rng)
         model.train()
