@@ -143,7 +143,7 @@ def match(dets, truth) -> dict:
 
 
 def run(n: int, cache: Path | None, render_only: bool = False, layout: str | None = None,
-        seed_base: int = SEED_BASE) -> dict:
+        seed_base: int = SEED_BASE, weights: Path | None = None) -> dict:
     import cv2
     import torch
 
@@ -154,7 +154,7 @@ def run(n: int, cache: Path | None, render_only: bool = False, layout: str | Non
 
     if cache is not None:
         render_missing([seed_base + k for k in range(n)], cache, layout)
-    ident = None if render_only else load_identifier()
+    ident = None if render_only else (load_identifier() if weights is None else load_identifier(str(weights)))
     c: Counter = Counter()
     errors, times, cpu_times, wrong, unrendered = [], [], [], [], []
     for k in range(n):
@@ -275,6 +275,7 @@ def main(argv=None) -> int:
     ap.add_argument("--render-only", action="store_true", help="only fill the cache")
     ap.add_argument("--out", type=Path, default=None, help="report path (default results/detect.md)")
     ap.add_argument("--pile", type=int, default=0, help="also score this many pile scenes (stress row)")
+    ap.add_argument("--weights", type=Path, default=None, help="identifier weights (default: the shipped ones)")
     ap.add_argument("--seed-base", type=int, default=SEED_BASE,
                     help=f"first scene seed (default {SEED_BASE}, the benchmark's own scenes; develop on others)")
     args = ap.parse_args(argv)
@@ -283,8 +284,8 @@ def main(argv=None) -> int:
 
     with tempfile.TemporaryDirectory(prefix="bench-detect-") as tmp:
         cache = args.cache or Path(tmp)  # renders always go through the guarded child processes
-        res = run(n, cache, args.render_only, seed_base=args.seed_base)
-        pile = run(args.pile, cache, args.render_only, "pile", PILE_SEED_BASE) if args.pile else None
+        res = run(n, cache, args.render_only, seed_base=args.seed_base, weights=args.weights)
+        pile = run(args.pile, cache, args.render_only, "pile", PILE_SEED_BASE, args.weights) if args.pile else None
     if args.render_only:
         return 0
     for k, v in res.items():

@@ -69,7 +69,7 @@ def clearly_visible(boxes: list[np.ndarray]) -> list[bool]:
     return out
 
 
-def run(data: Path, sheet: Path | None) -> dict:
+def run(data: Path, sheet: Path | None, weights: Path | None = None) -> dict:
     import cv2
     import torch
 
@@ -77,7 +77,7 @@ def run(data: Path, sheet: Path | None) -> dict:
     from cardbot.vision.detector import detect
     from cardbot.vision.identify import load_identifier
 
-    ident = load_identifier()
+    ident = load_identifier() if weights is None else load_identifier(str(weights))
     labels = load_labels(data)
     stats = defaultdict(int)
     ious, ious_clear, times, tiles, wrong = [], [], [], [], []
@@ -186,8 +186,9 @@ def main(argv=None) -> int:
     ap.add_argument("--data", type=Path, default=DEFAULT_DATA)
     ap.add_argument("--sheet", type=Path, default=None, help="write an overlay contact sheet (PNG) here")
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "real_photos.md")
+    ap.add_argument("--weights", type=Path, default=None, help="identifier weights (default: the shipped ones)")
     args = ap.parse_args(argv)
-    res = run(args.data, args.sheet)
+    res = run(args.data, args.sheet, args.weights)
     for k, v in res.items():
         print(f"{k}: {v}")
     write_report(res, args.out, "python benchmarks/real_photos.py " + " ".join(argv if argv is not None else sys.argv[1:]))
