@@ -209,7 +209,7 @@ def test_named_anchors_start_as_the_model_they_warm_start_from(tmp_path):
         a = old(data.tokens, data.token_mask, x, s, f)
         b = new(data.tokens, data.token_mask, x, s, f)
     assert torch.equal(a.anchor.anchor_weights, b.anchor.anchor_weights) and torch.equal(a.end, b.end)
-    with pytest.raises(ValueError, match="needs end_anchor"):
+    with pytest.raises(ValueError, match="need end_anchor"):
         LangUNet(LangUNetConfig(vocab_size=30, **TINY, anchor_named=True))
 
 
@@ -243,3 +243,40 @@ def test_named_anchors_learn_the_middle_of_two_named_cards(tmp_path):
         r = train(_between_examples(640, 0), _between_examples(120, 1), tmp_path / f"{named}.pt", cfg, progress=False)
         ta[named] = max(h["dev"]["end"]["ta"] for h in r["history"])
     assert ta[True] >= 0.9 and ta[False] < 0.5, ta  # measured: 0.99 and 0.25
+
+
+def test_on_the_lattice_the_nearest_card_explains_a_snapped_end():
+    """Blocks: the end lies on the board's lattice, the block beside it need not; the anchor end
+    snaps, and the label is explained by the nearest single block plus whole steps."""
+    from cardbot.model.anchor_end import explain, snap
+
+    cards = torch.tensor([[0.55, -0.38], [-0.37, 0.30], [0.05, 0.52]])  # off the lattice
+    cand = torch.cat([cards, torch.zeros(1, 2)]).T[None]  # (1, xy, 4): the table's centre last
+    valid = torch.ones(1, 4, dtype=torch.bool)
+    steps = (torch.arange(STEP_BINS) - (STEP_BINS - 1) / 2) * 0.5 * P
+    target = snap(cards[0] + torch.tensor([-P, 0.0]), P)  # "left of" card 0, on the lattice
+    p, q, b, rest = explain(cand, valid, target[None], steps, lattice=P)
+    assert int(p) == int(q) == 0 and float(rest) == 0.0
+    assert torch.allclose(snap(cards[0] + steps[b[0]], P), target)
+    head = AnchorEnd(feat_channels=3, rel_features=4, cell=P, lattice=True)
+    out = head(torch.zeros(1, 3, 13, 13), torch.zeros(1, 4), torch.zeros(1, 13, 13, dtype=torch.bool),
+               torch.zeros(1, 2, 13, 13), hard=True)
+    assert torch.allclose(out.end, snap(out.end, P))  # whatever it chose, on the lattice
+
+
+def test_numpy_network_matches_torch_on_the_lattice():
+    torch.manual_seed(5)
+    cfg = LangUNetConfig(vocab_size=30, **TINY, end_anchor=True, anchor_lattice=True)
+    model = LangUNet(cfg).eval()
+    with torch.no_grad():
+        model.anchor_end.gate.bias.fill_(5.0)
+    rng = np.random.default_rng(6)
+    objs = [SceneObject(tuple(rng.uniform(-0.8, 0.8, 2)), tuple(rng.random(20)), 0.15) for _ in range(5)]
+    tokens = np.array([3, 8, 2, 15, 4])
+    x, s, f = rasterise(cfg.grid(), scene_tensors([objs], 20))
+    with torch.no_grad():
+        ref = model(torch.tensor(tokens[None]), torch.ones(1, 5, dtype=torch.bool), x, s, f)
+    got = NpLangUNet(cfg.to_dict(), [{k: v.numpy() for k, v in model.state_dict().items()}])(
+        tokens, *rasterise_np(cfg.grid(), objs, 20))
+    np.testing.assert_allclose(got.end, ref.end[0].numpy(), atol=1e-5)
+    np.testing.assert_allclose(got.end * 6, np.round(got.end * 6), atol=1e-4)

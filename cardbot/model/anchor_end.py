@@ -45,10 +45,11 @@ class AnchorEndOutput(NamedTuple):
 
 class AnchorEnd(nn.Module):
     def __init__(self, feat_channels: int, rel_features: int, cell: float,
-                 named: tuple[int, int, int] | None = None):
+                 named: tuple[int, int, int] | None = None, lattice: bool = False):
         """named: (BiLSTM features, embedding size, identity channels) to choose the two cards by
         their words as well (LangUNetConfig.anchor_named); None: by the feature map alone."""
         super().__init__()
+        self.cell, self.lattice = cell, lattice  # lattice: the end snaps to multiples of cell
         self.anchor = nn.Conv2d(feat_channels, 2, 1)  # (B, 2 slots, H, W) logits
         self.named_attend = self.named_select = None
         if named is not None:
@@ -88,8 +89,15 @@ class AnchorEnd(nn.Module):
             sw = nn.functional.one_hot(step_logits.argmax(-1), STEP_BINS).to(feat.dtype)  # (B, xy, bins)
         anchors = torch.einsum("bsp,bcp->bsc", w, where)  # (B, 2 slots, xy)
         step = sw @ self.steps  # (B, 2)
-        return AnchorEndOutput(anchors.mean(1) + step, self.gate(rel)[:, 0], w, sw, where, valid, anchors, step,
-                               confidence)
+        end = anchors.mean(1) + step
+        if self.lattice:
+            end = snap(end, self.cell)
+        return AnchorEndOutput(end, self.gate(rel)[:, 0], w, sw, where, valid, anchors, step, confidence)
+
+
+def snap(xy: torch.Tensor, cell: float) -> torch.Tensor:
+    """The nearest point of the board's lattice (multiples of cell)."""
+    return torch.round(xy / cell) * cell
 
 
 def cell_positions(centres: torch.Tensor, f: torch.Tensor, s: torch.Tensor, cell: float) -> tuple[torch.Tensor, torch.Tensor]:
@@ -101,7 +109,8 @@ def cell_positions(centres: torch.Tensor, f: torch.Tensor, s: torch.Tensor, cell
 EXPLAINED = 1e-3  # board units: a label this close to anchors + steps is explained by them
 
 
-def explain(candidates: torch.Tensor, valid: torch.Tensor, target: torch.Tensor, steps: torch.Tensor):
+def explain(candidates: torch.Tensor, valid: torch.Tensor, target: torch.Tensor, steps: torch.Tensor,
+            lattice: float = 0.0):
     """The anchors and step that put an end exactly on each label, found from the label alone:
     over every pair of choices (a card twice for "left of the 5", two cards for "between", the
     table), the step is the bin nearest label - their mean; the pair with the smallest remainder
@@ -114,22 +123,31 @@ def explain(candidates: torch.Tensor, valid: torch.Tensor, target: torch.Tensor,
     unit = float(steps[1] - steps[0])
     bins = torch.round((want - steps[0]) / unit).clamp(0, len(steps) - 1).long()  # (B, K, K, xy)
     rest = (want - steps[bins]).abs().sum(-1)  # (B, K, K)
+    if lattice > 0:  # the end is snapped: a choice explains the label when it snaps onto it; the
+        # nearest (smallest step) is taken, so "left of 5" means the 5 and not a card three pitches off
+        on = (snap(mid + steps[bins], lattice) - target[:, None, None, :]).abs().amax(-1) < EXPLAINED  # (B, K, K)
+        rest = torch.where(on, 0.0, float("inf"))
+        # (any card reaches any spot within its steps, so two cards are taken only where no one does)
+        order = steps[bins].abs().sum(-1) + 10.0 * (~torch.eye(k, dtype=torch.bool, device=c.device))[None]  # (B, K, K)
+    else:
+        order = torch.zeros_like(rest)
     pair_ok = valid[:, :, None] & valid[:, None, :]  # (B, K, K)
     two = ~torch.eye(k, dtype=torch.bool, device=c.device)[None]  # (1, K, K)
     rest = torch.where(pair_ok, rest + two * 1e-6, torch.full_like(rest, float("inf")))  # one card first
-    best = rest.flatten(1).argmin(1)  # (B,)
+    best = (rest + 1e-3 * order).flatten(1).argmin(1)  # (B,)
     p, q = best // k, best % k
     ar = torch.arange(b, device=c.device)
-    return p, q, bins[ar, p, q], rest.flatten(1)[ar, best]
+    return p, q, bins[ar, p, q], rest.flatten(1)[ar, best]  # (rest: 0 or inf with a lattice)
 
 
 def anchor_end_loss(out: AnchorEndOutput, heat_end: torch.Tensor, target: torch.Tensor, has_end: torch.Tensor,
-                    steps: torch.Tensor) -> torch.Tensor:
+                    steps: torch.Tensor, lattice: float = 0.0) -> torch.Tensor:
     """Sum over the batch: cross-entropies towards the anchors (either slot order) and step that
     explain the label (`explain`; only where some do: a Blocks end on the board's lattice may have none), and a
-    logistic loss teaching the gate which end, this or the heat map's, is nearer the label."""
+    logistic loss teaching the gate which end, this or the heat map's (heat_end (B, 2): its peak
+    cell's point, as decoded at inference), is nearer the label."""
     with torch.no_grad():
-        p, q, bins, rest = explain(out.candidates, out.valid, target, steps)
+        p, q, bins, rest = explain(out.candidates, out.valid, target, steps, lattice)
     explained = (rest < EXPLAINED).to(target.dtype)  # (B,)
     w = out.anchor_weights  # (B, 2, K)
     logs = torch.log(out.step_weights.clamp_min(1e-12))  # (B, xy, bins)
@@ -139,9 +157,18 @@ def anchor_end_loss(out: AnchorEndOutput, heat_end: torch.Tensor, target: torch.
     qp = w[:, 0].gather(1, q[:, None])[:, 0] * w[:, 1].gather(1, p[:, None])[:, 0]
     pair = torch.where(p == q, pq, pq + qp)
     ce = -(torch.log(pair.clamp_min(1e-12)) + logs.gather(2, bins[:, :, None])[..., 0].sum(1))  # (B,)
-    err_anchor = (out.end - target).abs().sum(1)  # (B,)
-    err_heat = (heat_end.detach() - target).abs().sum(1)  # (B,)
-    prefer = ((err_anchor.detach() < err_heat) & (explained > 0)).to(target.dtype)  # (B,)
+    # the gate learns which end is nearer the label as inference will decode them: the likeliest
+    # anchors and step, against heat_end (the heat map's peak); the soft mixtures of training
+    # blur a midpoint of two cards more than the heat map's mean, and taught it to say "heat map"
+    with torch.no_grad():
+        pick = out.anchor_weights.argmax(-1)  # (B, 2 slots)
+        anchors = out.candidates.gather(2, pick[:, None, :].expand(-1, 2, -1)).mean(2)  # (B, xy)
+        hard_end = anchors + steps[out.step_weights.argmax(-1)]  # (B, xy)
+        if lattice > 0:
+            hard_end = snap(hard_end, lattice)
+        err_anchor = (hard_end - target).abs().sum(1)  # (B,)
+        err_heat = (heat_end - target).abs().sum(1)
+    prefer = ((err_anchor < err_heat) & (explained > 0)).to(target.dtype)  # (B,)
     gate = nn.functional.binary_cross_entropy_with_logits(out.gate_logit, prefer, reduction="none")  # (B,)
     m = has_end.to(target.dtype)
     return ((ce * explained + gate) * m).sum()

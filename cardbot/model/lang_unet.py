@@ -124,10 +124,10 @@ class LangUNet(nn.Module):
         self.out = nn.Conv2d(n_feat, n_out, 1)
         if c.end_anchor and c.tta_mirror:
             raise ValueError("end_anchor does not combine with tta_mirror")
-        if c.anchor_named and not c.end_anchor:
-            raise ValueError("anchor_named needs end_anchor")
+        if (c.anchor_named or c.anchor_lattice) and not c.end_anchor:
+            raise ValueError("anchor_named and anchor_lattice need end_anchor")
         named = (2 * c.lstm_hidden, c.embed_dim, c.n_identities) if c.anchor_named else None
-        self.anchor_end = AnchorEnd(n_feat + 2, n_rel, c.grid_cell, named) if c.end_anchor else None
+        self.anchor_end = AnchorEnd(n_feat + 2, n_rel, c.grid_cell, named, c.anchor_lattice) if c.end_anchor else None
         self.start_relation = (StartRelation(n_feat + 2, 2 * c.lstm_hidden, c.embed_dim, c.n_identities, c.grid_cell)
                                if c.start_relation else None)
         grid = c.grid()

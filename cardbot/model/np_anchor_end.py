@@ -10,7 +10,8 @@ STEP_BINS, STEP_UNIT = 19, 0.5  # as model/anchor_end.py
 
 
 def anchor_end(p: Mapping[str, np.ndarray], feat: np.ndarray, rel: np.ndarray, s: np.ndarray, f: np.ndarray,
-               centres: np.ndarray, cell: float, words: tuple | None = None) -> tuple[np.ndarray, bool, float]:
+               centres: np.ndarray, cell: float, words: tuple | None = None,
+               lattice: bool = False) -> tuple[np.ndarray, bool, float]:
     """(end (2,) board, whether the gate chooses it over the heat map's end, the probability of
     the choice: both anchors and both steps).
 
@@ -37,6 +38,8 @@ def anchor_end(p: Mapping[str, np.ndarray], feat: np.ndarray, rel: np.ndarray, s
     steps = ((np.arange(STEP_BINS) - (STEP_BINS - 1) / 2) * STEP_UNIT * cell).astype(np.float32)  # (bins,)
     step_logits = (p["anchor_end.step.weight"] @ rel + p["anchor_end.step.bias"]).reshape(2, STEP_BINS)
     end = anchors.mean(1) + steps[step_logits.argmax(1)]  # (2,)
+    if lattice:
+        end = np.round(end / cell) * cell
     gate = float(p["anchor_end.gate.weight"][0] @ rel + p["anchor_end.gate.bias"][0])
     confidence = float(np.prod(_max_prob(logits)) * np.prod(_max_prob(step_logits)))
     return end.astype(np.float32), gate > 0, confidence

@@ -96,8 +96,13 @@ def loss_fn(out: LangUNetOutput, batch: EncodedSet, model: LangUNet, ce_weight: 
     if teacher_logits is not None and distill_weight > 0:
         loss = loss + distill_weight * distill_loss(out.logits, teacher_logits, batch.has_end)
     if out.anchor is not None:  # config.end_anchor: the second end and its gate
-        loss = loss + anchor_end_loss(out.anchor, out.end, batch.end, batch.has_end,
-                                      model.anchor_end.steps) / len(batch)
+        lattice = model.config.grid_cell if model.config.anchor_lattice else 0.0
+        b = len(batch)
+        with torch.no_grad():  # the heat map's end as inference decodes it: its peak cell's point
+            peak = out.heat_end.reshape(b, -1).argmax(1)  # (B,)
+            heat_peak = out.end_coords.reshape(b, 2, -1)[torch.arange(b), :, peak]  # (B, 2)
+        loss = loss + anchor_end_loss(out.anchor, heat_peak, batch.end, batch.has_end,
+                                      model.anchor_end.steps, lattice) / b
     return loss
 
 
