@@ -113,17 +113,23 @@ def test_warm_start_keeps_the_old_weights_and_adds_the_head(tmp_path):
         _warm_start(new, {"state_dict": wider.state_dict()}, tmp_path / "wide.pt")
 
 
+def _spread_cards(rng: random.Random, fewest: int, most: int) -> tuple[list, list]:
+    """(positions, numbers) of fewest..most cards at arbitrary places, no two in one cell."""
+    while True:
+        k = rng.randint(fewest, most)
+        pos = [(rng.uniform(-0.6, 0.6), rng.uniform(-0.6, 0.6)) for _ in range(k)]
+        if not any(abs(a[0] - b[0]) < P and abs(a[1] - b[1]) < P for i, a in enumerate(pos) for b in pos[i + 1:]):
+            return pos, rng.sample(range(1, 21), k)
+
+
 def _relation_examples(n: int, seed: int) -> list[Example]:
     """Cards at arbitrary (off-lattice) places; "put it left of 7" etc.: ends a card plus one pitch."""
     rng = random.Random(seed)
     words = {"left": (-P, 0.0), "right": (P, 0.0), "above": (0.0, P), "below": (0.0, -P)}
     out = []
     while len(out) < n:
-        k = rng.randint(3, 5)
-        pos = [(rng.uniform(-0.6, 0.6), rng.uniform(-0.6, 0.6)) for _ in range(k)]
-        if any(abs(a[0] - b[0]) < P and abs(a[1] - b[1]) < P for i, a in enumerate(pos) for b in pos[i + 1:]):
-            continue
-        ids = rng.sample(range(1, 21), k)
+        pos, ids = _spread_cards(rng, 3, 5)
+        k = len(pos)
         word = rng.choice(sorted(words))
         a = rng.randrange(1, k)
         end = (pos[a][0] + words[word][0], pos[a][1] + words[word][1])
@@ -218,11 +224,8 @@ def _between_examples(n: int, seed: int) -> list[Example]:
     rng = random.Random(seed)
     out = []
     while len(out) < n:
-        k = rng.randint(4, 6)
-        pos = [(rng.uniform(-0.6, 0.6), rng.uniform(-0.6, 0.6)) for _ in range(k)]
-        if any(abs(a[0] - b[0]) < P and abs(a[1] - b[1]) < P for i, a in enumerate(pos) for b in pos[i + 1:]):
-            continue
-        ids = rng.sample(range(1, 21), k)
+        pos, ids = _spread_cards(rng, 4, 6)
+        k = len(pos)
         a, b = rng.sample(range(1, k), 2)
         end = ((pos[a][0] + pos[b][0]) / 2, (pos[a][1] + pos[b][1]) / 2)
         objs = tuple(SceneObject(p, _one_hot(i - 1), 0.15) for p, i in zip(pos, ids))
