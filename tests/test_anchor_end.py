@@ -75,6 +75,18 @@ def test_the_label_alone_says_which_cards_and_step_explain_it():
     assert float(rest) > 1e-3
 
 
+def _torch_and_numpy(cfg: LangUNetConfig, model: LangUNet, seed: int, n_objects: int, tokens: np.ndarray):
+    """(torch output, numpy output) of one model on one random scene and sentence."""
+    n = cfg.n_identities
+    rng = np.random.default_rng(seed)
+    objs = [SceneObject(tuple(rng.uniform(-0.8, 0.8, 2)), tuple(rng.random(n)), 0.15) for _ in range(n_objects)]
+    x, s, f = rasterise(cfg.grid(), scene_tensors([objs], n))
+    with torch.no_grad():
+        ref = model(torch.tensor(tokens[None]), torch.ones(1, len(tokens), dtype=torch.bool), x, s, f)
+    net = NpLangUNet(cfg.to_dict(), [{k: v.numpy() for k, v in model.state_dict().items()}])
+    return ref, net(tokens, *rasterise_np(cfg.grid(), objs, n))
+
+
 @pytest.mark.parametrize("gate", [-5.0, 5.0])
 def test_numpy_network_matches_torch_with_the_anchor_end(gate):
     torch.manual_seed(1)
@@ -82,14 +94,7 @@ def test_numpy_network_matches_torch_with_the_anchor_end(gate):
     model = LangUNet(cfg).eval()
     with torch.no_grad():
         model.anchor_end.gate.bias.fill_(gate)
-    rng = np.random.default_rng(0)
-    objs = [SceneObject(tuple(rng.uniform(-0.8, 0.8, 2)), tuple(rng.random(26)), 0.15) for _ in range(5)]
-    tokens = np.array([3, 8, 2, 15, 4])
-    x, s, f = rasterise(cfg.grid(), scene_tensors([objs], 26))
-    with torch.no_grad():
-        ref = model(torch.tensor(tokens[None]), torch.ones(1, 5, dtype=torch.bool), x, s, f)
-    net = NpLangUNet(cfg.to_dict(), [{k: v.numpy() for k, v in model.state_dict().items()}])
-    got = net(tokens, *rasterise_np(cfg.grid(), objs, 26))
+    ref, got = _torch_and_numpy(cfg, model, 0, 5, np.array([3, 8, 2, 15, 4]))
     chosen = ref.anchor.end[0] if gate > 0 else None
     np.testing.assert_allclose(got.end, ref.end[0].numpy(), atol=1e-5)
     if chosen is not None:
@@ -183,14 +188,7 @@ def test_numpy_network_matches_torch_with_named_anchors(gate):
         model.anchor_end.named_select.weight.normal_(0.0, 2.0)
         model.anchor_end.named_select.bias.normal_(0.0, 1.0)
         model.anchor_end.gate.bias.fill_(gate)
-    rng = np.random.default_rng(3)
-    objs = [SceneObject(tuple(rng.uniform(-0.8, 0.8, 2)), tuple(rng.random(26)), 0.15) for _ in range(6)]
-    tokens = np.array([3, 8, 2, 15, 4, 9, 11])
-    x, s, f = rasterise(cfg.grid(), scene_tensors([objs], 26))
-    with torch.no_grad():
-        ref = model(torch.tensor(tokens[None]), torch.ones(1, len(tokens), dtype=torch.bool), x, s, f)
-    net = NpLangUNet(cfg.to_dict(), [{k: v.numpy() for k, v in model.state_dict().items()}])
-    got = net(tokens, *rasterise_np(cfg.grid(), objs, 26))
+    ref, got = _torch_and_numpy(cfg, model, 3, 6, np.array([3, 8, 2, 15, 4, 9, 11]))
     np.testing.assert_allclose(got.end, ref.end[0].numpy(), atol=1e-5)
     np.testing.assert_allclose(got.start, ref.start[0].numpy(), atol=1e-5)
     if gate > 0:
@@ -273,13 +271,6 @@ def test_numpy_network_matches_torch_on_the_lattice():
     model = LangUNet(cfg).eval()
     with torch.no_grad():
         model.anchor_end.gate.bias.fill_(5.0)
-    rng = np.random.default_rng(6)
-    objs = [SceneObject(tuple(rng.uniform(-0.8, 0.8, 2)), tuple(rng.random(20)), 0.15) for _ in range(5)]
-    tokens = np.array([3, 8, 2, 15, 4])
-    x, s, f = rasterise(cfg.grid(), scene_tensors([objs], 20))
-    with torch.no_grad():
-        ref = model(torch.tensor(tokens[None]), torch.ones(1, 5, dtype=torch.bool), x, s, f)
-    got = NpLangUNet(cfg.to_dict(), [{k: v.numpy() for k, v in model.state_dict().items()}])(
-        tokens, *rasterise_np(cfg.grid(), objs, 20))
+    ref, got = _torch_and_numpy(cfg, model, 6, 5, np.array([3, 8, 2, 15, 4]))
     np.testing.assert_allclose(got.end, ref.end[0].numpy(), atol=1e-5)
     np.testing.assert_allclose(got.end * 6, np.round(got.end * 6), atol=1e-4)
