@@ -274,3 +274,25 @@ def test_numpy_network_matches_torch_on_the_lattice():
     ref, got = _torch_and_numpy(cfg, model, 6, 5, np.array([3, 8, 2, 15, 4]))
     np.testing.assert_allclose(got.end, ref.end[0].numpy(), atol=1e-5)
     np.testing.assert_allclose(got.end * 6, np.round(got.end * 6), atol=1e-4)
+
+
+def test_the_gate_threshold_keeps_the_heat_maps_end_below_it():
+    """anchor_gate (an inference setting): the anchor end only where the gate's logit is above it,
+    in torch and numpy alike."""
+    torch.manual_seed(7)
+    cfg = LangUNetConfig(vocab_size=30, **TINY, end_anchor=True)
+    model = LangUNet(cfg).eval()
+    with torch.no_grad():
+        model.anchor_end.gate.weight.zero_()
+        model.anchor_end.gate.bias.fill_(1.5)  # open at the default threshold 0
+    tokens = np.array([3, 8, 2, 15, 4])
+    ref, got = _torch_and_numpy(cfg, model, 8, 5, tokens)
+    np.testing.assert_allclose(ref.end[0].numpy(), ref.anchor.end[0].numpy())
+    assert got.end_mass is not None
+    high = LangUNetConfig(**{**cfg.to_dict(), "anchor_gate": 2.0})
+    strict = LangUNet(high).eval()
+    strict.load_state_dict(model.state_dict())
+    ref2, got2 = _torch_and_numpy(high, strict, 8, 5, tokens)
+    assert not torch.allclose(ref2.end, ref2.anchor.end)  # the heat map's end
+    np.testing.assert_allclose(got2.end, ref2.end[0].numpy(), atol=1e-5)
+    assert got2.end_mass is None

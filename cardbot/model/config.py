@@ -55,6 +55,8 @@ class LangUNetConfig:
     #                            attention per slot over the sentence, selecting identity channels), not only
     #                            from the U-Net's features, which see the start and one anchor card
     #                            ("between the 5 and the 9": the 9 is in no input map); needs end_anchor
+    anchor_gate: float = 0.0  # the anchor end is used where its gate's logit exceeds this (an inference setting,
+    #                          chosen on dev: a higher bar keeps the heat map's end for sentences the gate is unsure of)
     anchor_lattice: bool = False  # the anchor end is snapped to the board's lattice (grid_cell): Blocks ends lie
     #                              on it while the blocks they are placed beside need not; needs end_anchor
     start_relation: bool = False  # a score per card added to the start logits, from the card layout relative to a

@@ -149,7 +149,7 @@ class LangUNet(nn.Module):
         occupied, positions = cell_positions(self.centres, f, s, self.config.grid_cell)
         named = (words[0], words[1], token_mask, x) if self.config.anchor_named else None
         a = self.anchor_end(feat, rel, occupied, positions, hard=not self.training, words=named)
-        end = out.end if self.training else torch.where((a.gate_logit > 0)[:, None], a.end, out.end)
+        end = out.end if self.training else torch.where((a.gate_logit > self.config.anchor_gate)[:, None], a.end, out.end)
         return out._replace(end=end, anchor=a)
 
     def score_maps(self, tokens, token_mask, x, s, f) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:

@@ -11,7 +11,7 @@ STEP_BINS, STEP_UNIT = 19, 0.5  # as model/anchor_end.py
 
 def anchor_end(p: Mapping[str, np.ndarray], feat: np.ndarray, rel: np.ndarray, s: np.ndarray, f: np.ndarray,
                centres: np.ndarray, cell: float, words: tuple | None = None,
-               lattice: bool = False) -> tuple[np.ndarray, bool, float]:
+               lattice: bool = False, threshold: float = 0.0) -> tuple[np.ndarray, bool, float]:
     """(end (2,) board, whether the gate chooses it over the heat map's end, the probability of
     the choice: both anchors and both steps).
 
@@ -42,7 +42,7 @@ def anchor_end(p: Mapping[str, np.ndarray], feat: np.ndarray, rel: np.ndarray, s
         end = np.round(end / cell) * cell
     gate = float(p["anchor_end.gate.weight"][0] @ rel + p["anchor_end.gate.bias"][0])
     confidence = float(np.prod(_max_prob(logits)) * np.prod(_max_prob(step_logits)))
-    return end.astype(np.float32), gate > 0, confidence
+    return end.astype(np.float32), gate > threshold, confidence
 
 
 def _max_prob(logits: np.ndarray) -> np.ndarray:
