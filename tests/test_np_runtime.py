@@ -93,7 +93,9 @@ def test_numpy_lang_unet_matches_the_shipped_weights():
     dict(end_offset=True, depth=3, channels=16, attn_kernel=5),
     dict(second_anchor=True, heads=7),
     dict(second_anchor=True, heads=5, gated_anchor=0, relation_source="lstm"),
-], ids=["softargmax-learned-lstm", "paper-like", "end-offset-depth3", "second-anchor", "second-anchor-ungated"])
+    dict(tta_mirror=True, end_offset=True, start_relation=True),
+], ids=["softargmax-learned-lstm", "paper-like", "end-offset-depth3", "second-anchor", "second-anchor-ungated",
+        "tta-mirror"])
 def test_numpy_lang_unet_matches_every_config_flag(tmp_path, flags):
     from cardbot.language import Vocabulary
 

@@ -123,14 +123,16 @@ def test_numpy_network_matches_torch_with_the_start_relation():
 
 
 FLAG_OFF = "blocks-lang-unet.pt"  # a shipped model without the head (the card model now has it)
-FLAG_OFF_SHA256 = "592402c40dc5a6dc2a035dd9356a9fb6670105ff105e700fe6103d37ccb0f385"
-# what that model predicted before start_relation existed (the code before this change, same
-# machine: every output bit-identical), for _blocks_examples() below
+FLAG_OFF_SHA256 = "c1541d466cd83a0e0f27baeee33fa2b9e7a6ab901d997bc9eee72e8fc78ff88e"
+# what that model predicts in one pass (no mirror averaging) on _blocks_examples() below. Pinned for
+# the weights shipped in session 5 by the code of that session; session 4 pinned the weights before
+# them by the code before start_relation existed (the same starts and ends but the first end, which
+# the new weights move)
 GOLDEN_START = [[0.79096, 0.911159], [-0.584956, -0.031866], [-0.759592, 0.342186], [-0.061239, 0.825473],
                 [0.000393, -0.808515], [0.203632, -0.953181]]
-GOLDEN_END = [[0.166667, 0.0], [0.333333, -0.666667], [0.333333, -0.833333], [0.5, 0.0], [0.5, 0.5],
+GOLDEN_END = [[0.0, 0.5], [0.333333, -0.666667], [0.333333, -0.833333], [0.5, 0.0], [0.5, 0.5],
               [-0.333333, -0.166667]]
-GOLDEN_START_LSE = [11.992288, 12.177822, 10.110071, 11.005524, 11.444372, 10.461267]  # logsumexp of the start logits
+GOLDEN_START_LSE = [13.209307, 13.507622, 11.69583, 12.248154, 12.939472, 10.853822]  # logsumexp of the start logits
 
 
 def _flag_off_model():
@@ -158,8 +160,11 @@ def _outputs(model, loaded, examples):
 
 
 def test_flag_off_runs_no_new_code_and_predicts_as_before(monkeypatch, shared_dir):
+    import dataclasses
+
     path, loaded = _flag_off_model()
-    model = loaded.model
+    model = LangUNet(dataclasses.replace(loaded.model.config, tta_mirror=False))  # one pass, raw logits
+    model.load_state_dict(loaded.model.state_dict())
     assert not model.config.start_relation and model.start_relation is None
     assert not any(k.startswith("start_relation.") for k in model.state_dict())
 

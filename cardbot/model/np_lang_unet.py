@@ -15,7 +15,8 @@ import numpy as np
 from .np_anchor_end import anchor_end
 from .np_start_relation import start_scores
 
-UNSUPPORTED = {"tta_mirror": True}  # config values this module does not compute
+UNSUPPORTED: dict = {}  # config values this module does not compute
+_MIRRORS = ((), (-1,), (-2,), (-1, -2))  # as given, mirrored in x, in y, in both (as lang_unet.py)
 
 
 def supports(config: Mapping) -> bool:
@@ -167,6 +168,26 @@ class NpLangUNet:
             o[0] += start_scores(p, states, emb, feat, x, s, f, self.centres, c["grid_cell"])
         return o, attn, feat, rel, (states, emb)
 
+    def _mirrored(self, p, tokens, x, s, f):
+        """(mean log-probabilities (2, HW) over the scene as given and mirrored, the unmirrored
+        maps): the grid is symmetric about the board centre, so a mirror is a flip of the raster,
+        with the direction words swapped and the x or y offsets negated."""
+        total, first = 0.0, None
+        for axes in _MIRRORS:
+            t, xx, ss, ff = tokens, x, s, f
+            if axes:
+                xx, ss, ff = (np.ascontiguousarray(np.flip(a, axes)) for a in (x, s, f))
+                if -1 in axes:
+                    t, ff[0] = p["swap_x"].astype(np.int64)[t], -ff[0]
+                if -2 in axes:
+                    t, ff[1] = p["swap_y"].astype(np.int64)[t], -ff[1]
+            maps = self._maps(p, t, xx, ss, ff)
+            lg = maps[0][:2]
+            lg = np.flip(lg, axes) if axes else lg
+            total = total + log_softmax(lg.reshape(2, -1), -1)
+            first = first or maps
+        return total / len(_MIRRORS), first
+
     def _coords(self, f: np.ndarray, o: np.ndarray) -> np.ndarray:
         """(2 maps, 2 xy, H, W) board point each cell stands for."""
         half = self.c["grid_cell"] / 2
@@ -185,10 +206,14 @@ class NpLangUNet:
         """tokens (T,) ids; X (N_o, H, W), S (1, H, W), F (2, H, W) float32."""
         total, first = None, None
         for p in self.states:
-            o, attn, feat, rel, words = self._maps(p, tokens, x, s, f)
-            logp = log_softmax(o[:2].reshape(2, -1), -1)  # (2, HW)
+            if self.c.get("tta_mirror"):
+                logits, maps = self._mirrored(p, tokens, x, s, f)
+            else:
+                maps = self._maps(p, tokens, x, s, f)
+                logits = maps[0][:2].reshape(2, -1)
+            logp = log_softmax(logits, -1)  # (2, HW)
             total = logp if total is None else total + logp
-            first = first or (o, attn, feat, rel, words)
+            first = first or maps
         o, attn, feat, rel, (states, emb) = first
         prob = softmax(total / len(self.states), -1)  # (2, HW)
         coords = self._coords(f, o).reshape(2, 2, -1)  # (map, xy, HW)
