@@ -30,6 +30,7 @@ import argparse
 import dataclasses
 import json
 import platform
+import re
 import sys
 import tempfile
 import time
@@ -150,7 +151,28 @@ def _pct(v: float) -> str:
     return f"{100 * v:.2f}"
 
 
-def markdown(cells: list[dict], args, hardware: str, total_s: float) -> str:
+def _merged(path: Path, new: list[dict], mode: str, seconds: float) -> tuple[list[dict], float, list[str]]:
+    """The cells of an earlier run (path, its .json) with the re-run ones in their places, the
+    seconds of both, and the earlier commands (from the .json, or the markdown of older runs)."""
+    if not path.is_file():
+        raise SystemExit(f"--update: {path} not found; run the whole table first")
+    old = json.loads(path.read_text(encoding="utf-8"))
+    if old.get("mode") != mode:
+        raise SystemExit(f"--update: {path} is a {old.get('mode')} run, this is {mode}")
+    fresh = {(c["dataset"], c["model"]): c for c in new}
+    cells = [fresh.pop((c["dataset"], c["model"]), c) for c in old["cells"]]
+    commands, total = old.get("commands"), old.get("total_s")
+    md = path.with_suffix(".md")
+    text = md.read_text(encoding="utf-8") if md.is_file() else ""
+    if commands is None:  # written before the .json kept them
+        commands = re.findall(r"^Command: `(.*)`$", text, re.M)[:1]
+    if total is None:
+        found = re.search(r"Total (\d+) s\.", text)
+        total = float(found.group(1)) if found else 0.0
+    return cells + list(fresh.values()), float(total) + seconds, list(commands)
+
+
+def markdown(cells: list[dict], args, hardware: str, total_s: float, commands: list[str]) -> str:
     by = {(c["dataset"], c["model"]): c for c in cells}
     lines = ["# Table I: cardbot vs the paper", "",
              f"Mode: {'SMOKE (tiny data, 1 epoch: checks that every row runs; the numbers mean nothing)' if args.smoke else 'full'}. "
@@ -186,7 +208,11 @@ def markdown(cells: list[dict], args, hardware: str, total_s: float) -> str:
                else "trained (resumed)" if c.get("resumed") else "trained")
         lines.append(f"| {TITLES[c['model']]} | {c['dataset']} | {c['epochs']:.2f} | {c['seconds']:.0f} | "
                      f"{c['budget_s'] if c['budget_s'] is not None else '-'} | {src} |")
-    lines += ["", "Command: `python benchmarks/table1.py " + " ".join(sys.argv[1:]) + "`", ""]
+    if len(commands) == 1:
+        lines += ["", f"Command: `{commands[0]}`", ""]
+    else:  # --update: later commands re-ran some rows of the earlier ones
+        lines += ["", "Commands, each re-running some rows of the table before it: "
+                  + "; then ".join(f"`{c}`" for c in commands), ""]
     return "\n".join(lines)
 
 
@@ -230,6 +256,9 @@ def main(argv: list[str] | None = None) -> None:
                     help="do not load weights/<dataset>-<model>.pt for rows missing from --weights-dir")
     ap.add_argument("--budget-scale", type=float, default=1.0, help="multiply every budget (e.g. 0.1 for a quick look)")
     ap.add_argument("--out", type=Path, help="markdown file (default: benchmarks/results/table1.md, smoke: table1-smoke.md)")
+    ap.add_argument("--update", action="store_true",
+                    help="re-run only the rows asked for (--models, --datasets) and keep every other cell of the "
+                         "existing OUT's .json (e.g. after a shipped model changed)")
     args = ap.parse_args(argv)
     if args.device.startswith("cuda") and not torch.cuda.is_available():
         raise SystemExit("--device cuda: no CUDA device here")
@@ -262,10 +291,15 @@ def main(argv: list[str] | None = None) -> None:
             cells.append(run_cell(name, dataset, data_dir_, split, args, weights_dir))
     hardware = (f"{platform.machine()} {platform.processor() or 'CPU'}, {torch.get_num_threads()} torch thread(s)"
                 if args.device == "cpu" else torch.cuda.get_device_name(0)) + f", torch {torch.__version__}"
+    total_s = time.perf_counter() - t0
+    commands = ["python benchmarks/table1.py " + " ".join(sys.argv[1:] if argv is None else argv)]
+    if args.update:
+        cells, total_s, before = _merged(out.with_suffix(".json"), cells, mode, total_s)
+        commands = before + commands
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(markdown(cells, args, hardware, time.perf_counter() - t0), encoding="utf-8")
-    out.with_suffix(".json").write_text(json.dumps({"mode": mode, "hardware": hardware, "cells": cells}, indent=1) + "\n",
-                                        encoding="utf-8")
+    out.write_text(markdown(cells, args, hardware, total_s, commands), encoding="utf-8")
+    out.with_suffix(".json").write_text(json.dumps({"mode": mode, "hardware": hardware, "cells": cells,
+                                                    "total_s": round(total_s, 1), "commands": commands}, indent=1) + "\n", encoding="utf-8")
     print(f"wrote {out}")
     tmp.cleanup()
 

@@ -67,6 +67,14 @@ def test_smoke_writes_every_row_beside_the_paper(tmp_path, shared_dir):
     first = {(c["dataset"], c["model"]): c["metrics"] for c in cells}
     assert all(c["metrics"] == first[(c["dataset"], c["model"])] for c in again)
 
+    # --update re-runs the rows asked for and keeps every other cell of the file, in its place
+    t1.main(args + ["--models", "lstm", "--datasets", "blocks", "--update"])
+    merged = json.loads(out.with_suffix(".json").read_text())["cells"]
+    assert [(c["dataset"], c["model"]) for c in merged] == [(c["dataset"], c["model"]) for c in cells]
+    assert all(m == c for m, c in zip(merged, cells) if (m["dataset"], m["model"]) != ("blocks", "lstm"))
+    assert next(m for m in merged if (m["dataset"], m["model"]) == ("blocks", "lstm"))["loaded"]
+    assert out.read_text().count("holds (") + out.read_text().count("does not hold (") == 3
+
 
 def test_rejects_an_unknown_model(tmp_path):
     from cardbot.errors import BadInput
