@@ -80,11 +80,24 @@ class UNet(nn.Module):
         self.up = nn.ModuleList(
             nn.ConvTranspose2d(ch if i == 0 else 2 * ch, ch, k, stride=2, padding=p) for i in range(c.depth))
 
-    def forward(self, v: torch.Tensor) -> torch.Tensor:
+    def forward(self, v: torch.Tensor, constant: torch.Tensor | None = None) -> torch.Tensor:
+        """v (B, C_v, H, W); constant (B, C_c): channels that are the same at every cell (the tiled
+        relation embeddings), the last C_c of the first convolution's inputs. Their part of that
+        convolution is computed once per kernel tap (the same sum as on the tiled map, with the
+        zero padding's effect at the border kept) instead of over a C_c-deep map."""
         sizes, skips, h = [], [], v
-        for conv in self.down:
+        for i, conv in enumerate(self.down):
             sizes.append(h.shape[-2:])
-            h = F.elu(conv(h))  # (B, C, ceil(H/2), ceil(W/2))
+            if i == 0 and constant is not None:
+                n_v = h.shape[1]
+                w_const = torch.einsum("ockl,bc->bokl", conv.weight[:, n_v:], constant)  # (B, C, k, k)
+                b, o = w_const.shape[:2]
+                ones = h.new_ones(1, b, *h.shape[-2:])  # one plane per scene, convolved with its own taps
+                tiled = F.conv2d(ones, w_const.reshape(b * o, 1, *w_const.shape[-2:]), stride=conv.stride,
+                                 padding=conv.padding, groups=b).reshape(b, o, *(-(-n // 2) for n in h.shape[-2:]))
+                h = F.elu(F.conv2d(h, conv.weight[:, :n_v], conv.bias, conv.stride, conv.padding) + tiled)
+            else:
+                h = F.elu(conv(h))  # (B, C, ceil(H/2), ceil(W/2))
             skips.append(h)
         skips.pop()  # the deepest map is h itself
         for i, conv in enumerate(self.up):
@@ -199,9 +212,8 @@ class LangUNet(nn.Module):
             local.append(u3)
             if g is not None:
                 local.append(u3 * g[:, c.gated_anchor:, None, None])  # (B, K, H, W)
-        rel_flat = rel.reshape(b, -1)  # (B, R*D)
-        rel = rel_flat[:, :, None, None].expand(-1, -1, h, w)  # (B, R*D, H, W)
-        up = self.unet(torch.cat(local + [rel], 1))  # (B, C, H, W)
+        rel_flat = rel.reshape(b, -1)  # (B, R*D): tiled over the grid as V's last channels (paper eq. 3)
+        up = self.unet(torch.cat(local, 1), rel_flat)  # (B, C, H, W)
         feat = torch.cat([up] + local, 1)
         if self.head_conv is not None:
             feat = F.elu(self.head_conv(feat))  # (B, C, H, W)
