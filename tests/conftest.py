@@ -26,10 +26,9 @@ def shared_dir() -> Path:
 
 def pytest_configure(config):
     """The Ctrl-C tests need SIGINT to raise: a runner started as a background job inherits it ignored."""
-    import signal
+    from cardbot.cli.common import ctrl_c_interrupts
 
-    if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
-        signal.signal(signal.SIGINT, signal.default_int_handler)
+    ctrl_c_interrupts()
 
 
 DEFAULT_WATCHDOG_S = 300  # no test may hang the suite; a module can set a tighter WATCHDOG_S

@@ -6,6 +6,8 @@ from typing import Mapping
 
 import numpy as np
 
+from .np_attention import token_attention
+
 STEP_BINS, STEP_UNIT = 19, 0.5  # as model/anchor_end.py
 
 
@@ -22,12 +24,7 @@ def anchor_end(p: Mapping[str, np.ndarray], feat: np.ndarray, rel: np.ndarray, s
     cells = np.tensordot(w, feat, axes=(1, 0)).reshape(2, -1) + b[:, None]  # (2, HW)
     if "anchor_end.named_select.weight" in p:
         lstm, emb, x = words
-        aw, ab = p["anchor_end.named_attend.weight"], p["anchor_end.named_attend.bias"]  # (2, 2h, 3), (2,)
-        padded = np.pad(lstm, ((1, 1), (0, 0)))  # (T + 2, 2h)
-        t_len = lstm.shape[0]
-        energy = sum(padded[j:j + t_len] @ aw[:, :, j].T for j in range(aw.shape[-1])).T + ab[:, None]  # (2, T)
-        attn = np.exp(energy - energy.max(1, keepdims=True))
-        attn /= attn.sum(1, keepdims=True)
+        attn = token_attention(lstm, p["anchor_end.named_attend.weight"], p["anchor_end.named_attend.bias"])  # (2, T)
         select = (attn @ emb) @ p["anchor_end.named_select.weight"].T + p["anchor_end.named_select.bias"]  # (2, N_o)
         cells = cells + np.tensordot(select, x, axes=(1, 0)).reshape(2, -1)
     cells = np.where(s.reshape(1, -1) > 0, cells, -np.inf)  # only cells holding a card

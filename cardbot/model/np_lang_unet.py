@@ -105,6 +105,8 @@ class NpLangUNet:
             raise ValueError("this config needs the torch model")
         self.c = dict(config)
         self.states = [{k: np.asarray(v, dtype=np.float32) for k, v in s.items()} for s in states]
+        # the mirror tables (token id -> id) as indices, once (tta_mirror reads them every call)
+        self.swaps = [{k: np.asarray(s[k], dtype=np.int64) for k in ("swap_x", "swap_y") if k in s} for s in states]
         c = self.c
         w, h, cell = c["grid_width"], c["grid_height"], c["grid_cell"]
         cx = (np.arange(w) - (w - 1) / 2) * cell  # grid origin (0, 0): the checkpoints' grid
@@ -168,7 +170,7 @@ class NpLangUNet:
             o[0] += start_scores(p, states, emb, feat, x, s, f, self.centres, c["grid_cell"])
         return o, attn, feat, rel, (states, emb)
 
-    def _mirrored(self, p, tokens, x, s, f):
+    def _mirrored(self, p, swaps, tokens, x, s, f):
         """(mean log-probabilities (2, HW) over the scene as given and mirrored, the unmirrored
         maps): the grid is symmetric about the board centre, so a mirror is a flip of the raster,
         with the direction words swapped and the x or y offsets negated."""
@@ -178,9 +180,9 @@ class NpLangUNet:
             if axes:
                 xx, ss, ff = (np.ascontiguousarray(np.flip(a, axes)) for a in (x, s, f))
                 if -1 in axes:
-                    t, ff[0] = p["swap_x"].astype(np.int64)[t], -ff[0]
+                    t, ff[0] = swaps["swap_x"][t], -ff[0]
                 if -2 in axes:
-                    t, ff[1] = p["swap_y"].astype(np.int64)[t], -ff[1]
+                    t, ff[1] = swaps["swap_y"][t], -ff[1]
             maps = self._maps(p, t, xx, ss, ff)
             lg = maps[0][:2]
             lg = np.flip(lg, axes) if axes else lg
@@ -205,9 +207,9 @@ class NpLangUNet:
     def __call__(self, tokens: np.ndarray, x: np.ndarray, s: np.ndarray, f: np.ndarray) -> NpOutput:
         """tokens (T,) ids; X (N_o, H, W), S (1, H, W), F (2, H, W) float32."""
         total, first = None, None
-        for p in self.states:
+        for p, swaps in zip(self.states, self.swaps):
             if self.c.get("tta_mirror"):
-                logits, maps = self._mirrored(p, tokens, x, s, f)
+                logits, maps = self._mirrored(p, swaps, tokens, x, s, f)
             else:
                 maps = self._maps(p, tokens, x, s, f)
                 logits = maps[0][:2].reshape(2, -1)

@@ -6,6 +6,8 @@ from typing import Mapping
 
 import numpy as np
 
+from .np_attention import token_attention
+
 # as model/start_relation.py
 QUERY_HEADS, DX_BINS, COUNT_BINS, FAR_PITCHES, SAME_LINE = 4, 13, 5, 6.0, 0.5
 CORNERS_BOARD = ((-0.75, 0.75), (0.75, 0.75), (-0.75, -0.75), (0.75, -0.75))
@@ -19,11 +21,7 @@ def start_scores(p: Mapping[str, np.ndarray], lstm: np.ndarray, emb: np.ndarray,
     lstm (T, 2h) BiLSTM outputs, emb (T, D) token embeddings, feat (C, H, W) the last feature
     map with U1 and U2, X (N_o, H, W), S (1, H, W), F (2, H, W), centres (2, H, W)."""
     w, bias = p["start_relation.attend.weight"], p["start_relation.attend.bias"]  # (1 + Q, 2h, 3), (1 + Q,)
-    padded = np.pad(lstm, ((1, 1), (0, 0)))  # (T + 2, 2h)
-    t_len = lstm.shape[0]
-    energy = sum(padded[j:j + t_len] @ w[:, :, j].T for j in range(w.shape[-1])).T + bias[:, None]  # (1 + Q, T)
-    attn = np.exp(energy - energy.max(1, keepdims=True))
-    attn /= attn.sum(1, keepdims=True)  # (1 + Q, T)
+    attn = token_attention(lstm, w, bias)  # (1 + Q, T)
     e_ref = attn[0] @ emb  # (D,)
     q = np.concatenate([(attn[1:] @ lstm).reshape(-1), (attn[1:] @ emb).reshape(-1)])  # (Q * (2h + D),)
     select = p["start_relation.select.weight"] @ e_ref + p["start_relation.select.bias"]  # (N_o,)

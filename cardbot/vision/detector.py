@@ -154,7 +154,8 @@ def _occluded(quads: list[CardQuad], on_top: list[list[int]], maybe: list[list[i
 
 
 EDGE_STEP_PX = 2.0  # how far either side of an outline the grey levels are compared
-ON_TOP_RATIO = 1.5  # one card's outline must show this much more edge inside the other's to be on top
+ON_TOP_RATIO = 1.5  # one card's outline must show this much more edge inside the other's to be on top,
+ON_TOP_MARGIN = 2.0  # and at least this many grey levels more (two faint outlines tell nothing)
 
 
 def _edge_inside(quad: np.ndarray, other: np.ndarray, gray: np.ndarray) -> float | None:
@@ -191,7 +192,8 @@ def _stacking(quads: list[CardQuad], touching: list[list[int]], gray: np.ndarray
         e_j = _edge_inside(quads[j].corners_px, quads[i].corners_px, gray)
         if e_i is None or e_j is None:
             continue
-        top, under = (i, j) if e_i > ON_TOP_RATIO * e_j + 2.0 else (j, i) if e_j > ON_TOP_RATIO * e_i + 2.0 else (-1, -1)
+        top, under = ((i, j) if e_i > ON_TOP_RATIO * e_j + ON_TOP_MARGIN else
+                      (j, i) if e_j > ON_TOP_RATIO * e_i + ON_TOP_MARGIN else (-1, -1))
         if top >= 0:
             on_top[under].append(top)
             maybe[under] = [k for k in maybe[under] if k != top]

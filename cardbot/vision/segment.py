@@ -36,10 +36,7 @@ def grey_blur_of(lab: np.ndarray) -> np.ndarray:
 
 def white_cast(lab: np.ndarray) -> float:
     """Median chroma of the brightest tenth of the frame: the colour cast of its whites."""
-    sub = lab[::4, ::4]  # a sparse sample is plenty for two percentiles
-    bright = sub[:, :, 0] > npfast.percentile(sub[:, :, 0], 90)
-    cast = float(np.median(sub[:, :, 1][bright])) if np.any(bright) else 0.0
-    return min(cast, MAX_CAST)  # a frame whose brightest parts are coloured has no white to read
+    return _bright_chroma(lab, unclipped=False)
 
 
 def unclipped_cast(lab: np.ndarray) -> float:
@@ -49,12 +46,19 @@ def unclipped_cast(lab: np.ndarray) -> float:
     card is so bright that every channel clips: there the tint is gone. When the light
     varies across the table, the brightest tenth (white_cast) can all be clipped while the
     cards in the dimmer part still carry the full tint."""
-    sub = lab[::4, ::4]
+    return _bright_chroma(lab, unclipped=True)
+
+
+def _bright_chroma(lab: np.ndarray, unclipped: bool) -> float:
+    """Median chroma of the brightest tenth of a sparse sample of the frame (of its pixels under
+    CLIPPED_L, if unclipped), at most MAX_CAST: a frame whose brightest parts are coloured has no
+    white to read."""
+    sub = lab[::4, ::4]  # a sparse sample is plenty for two percentiles
     light = sub[:, :, 0]
-    ok = light < CLIPPED_L
+    ok = light < CLIPPED_L if unclipped else np.ones(light.shape, bool)
     if not np.any(ok):
         return 0.0
-    bright = ok & (light > npfast.percentile(light[ok], 90))
+    bright = ok & (light > npfast.percentile(light[ok] if unclipped else light, 90))
     cast = float(np.median(sub[:, :, 1][bright])) if np.any(bright) else 0.0
     return min(cast, MAX_CAST)
 
