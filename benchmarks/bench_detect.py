@@ -4,6 +4,7 @@
     python benchmarks/bench_detect.py --quick    # 10 scenes (what the test runs)
     python benchmarks/bench_detect.py --cache /tmp/renders   # keep renders for reruns
     python benchmarks/bench_detect.py --n 200 --seed-base 900000 --out /tmp/dev.md   # a development set
+    python benchmarks/bench_detect.py --thorough  # also the thorough search, on the same frames
 
 Layouts: scatter, grid, touching (edges in contact) and overlap (cards lying slightly over
 others: all the cards on top of one cover at most 20 % of it), in turn by seed; these four are
@@ -143,7 +144,9 @@ def match(dets, truth) -> dict:
 
 
 def run(n: int, cache: Path | None, render_only: bool = False, layout: str | None = None,
-        seed_base: int = SEED_BASE, weights: Path | None = None) -> dict:
+        seed_base: int = SEED_BASE, weights: Path | None = None, thorough: bool = False) -> dict:
+    """The scores of the detector on n scenes; with thorough, also (under "thorough") those of
+    its thorough search on the same frames."""
     import cv2
     import torch
 
@@ -155,8 +158,9 @@ def run(n: int, cache: Path | None, render_only: bool = False, layout: str | Non
     if cache is not None:
         render_missing([seed_base + k for k in range(n)], cache, layout)
     ident = None if render_only else (load_identifier() if weights is None else load_identifier(str(weights)))
-    c: Counter = Counter()
-    errors, times, cpu_times, wrong, unrendered = [], [], [], [], []
+    modes = (False, True) if thorough else (False,)
+    tallies = {m: _Tally() for m in modes}
+    unrendered = []
     for k in range(n):
         seed = seed_base + k
         if cache is not None and _failed_path(cache, seed, layout).exists():
@@ -165,10 +169,32 @@ def run(n: int, cache: Path | None, render_only: bool = False, layout: str | Non
         image, truth, h_i2t, lay = scene_frame(seed, cache, layout)
         if render_only:
             continue
-        t0, c0 = time.perf_counter(), time.process_time()
-        dets = detect(image, h_i2t, identifier=ident)
-        times.append(time.perf_counter() - t0)
-        cpu_times.append(time.process_time() - c0)
+        for mode in modes:
+            t0, c0 = time.perf_counter(), time.process_time()
+            dets = detect(image, h_i2t, identifier=ident, thorough=mode)
+            tallies[mode].add(seed, lay, dets, truth, time.perf_counter() - t0, time.process_time() - c0)
+    if render_only:
+        return {}
+    res = tallies[False].result(n, unrendered, str(ident.path))
+    if thorough:
+        res["thorough"] = tallies[True].result(n, unrendered, str(ident.path))
+    return res
+
+
+class _Tally:
+    """The counts of one detector mode over the scenes."""
+
+    def __init__(self):
+        self.c: Counter = Counter()
+        self.errors: list[float] = []
+        self.times: list[float] = []
+        self.cpu_times: list[float] = []
+        self.wrong: list[tuple] = []
+
+    def add(self, seed: int, lay: str, dets: list, truth: list, wall_s: float, cpu_s: float) -> None:
+        c = self.c
+        self.times.append(wall_s)
+        self.cpu_times.append(cpu_s)
         m = match(dets, truth)
         c["detections"] += len(dets)
         c["matched_detections"] += len(m)
@@ -183,7 +209,7 @@ def run(n: int, cache: Path | None, render_only: bool = False, layout: str | Non
             c[f"{key}_found"] += 1
             c[f"{key}_{lay}_found"] += 1
             if not t.cut and not t.occluded:
-                errors.append(float(np.hypot(d.center_px[0] - t.center_px[0], d.center_px[1] - t.center_px[1])))
+                self.errors.append(float(np.hypot(d.center_px[0] - t.center_px[0], d.center_px[1] - t.center_px[1])))
             if counted and not t.cut and t.visible_fraction >= READABLE_VISIBLE:
                 c["id_n"] += 1
                 if d.card == t.code:
@@ -192,7 +218,7 @@ def run(n: int, cache: Path | None, render_only: bool = False, layout: str | Non
                     c["id_unknown"] += 1
                 else:
                     c["id_wrong"] += 1
-                    wrong.append((seed, t.code, d.card, round(d.confidence, 2)))
+                    self.wrong.append((seed, t.code, d.card, round(d.confidence, 2)))
             if counted and not t.cut:  # "occluded": some card lies on it (a card on top is not occluded)
                 c["occ_n"] += 1
                 c["occ_ok"] += ("occluded" in d.flags) == t.occluded
@@ -200,31 +226,31 @@ def run(n: int, cache: Path | None, render_only: bool = False, layout: str | Non
             if t.cut:
                 c["cut_found"] += 1
                 c["cut_flagged"] += "cut" in d.flags
-    if render_only:
-        return {}
-    res = {
-        "scenes": n,
-        "recall": c["counted_found"] / max(c["counted"], 1),
-        "precision": c["matched_detections"] / max(c["detections"], 1),
-        "identity_accuracy": c["id_ok"] / max(c["id_n"], 1),
-        "identity_wrong": c["id_wrong"] / max(c["id_n"], 1),
-        "identity_unknown": c["id_unknown"] / max(c["id_n"], 1),
-        "occluded_flag_right": c["occ_ok"] / max(c["occ_n"], 1),
-        "occluded_flag_missed": c["occ_missed"] / max(c["occ_n"], 1),
-        "median_centre_error_px": statistics.median(errors) if errors else float("nan"),
-        "p90_centre_error_px": float(np.percentile(errors, 90)) if errors else float("nan"),
-        "median_time_ms": 1000 * statistics.median(times),
-        "median_cpu_ms": 1000 * statistics.median(cpu_times),
-        "counted_cards": c["counted"],
-        "hidden_cards_found": f"{c['hidden_found']}/{c['hidden']}",
-        "cut_flagged": f"{c['cut_flagged']}/{c['cut_found']}",
-        "per_layout_recall": {lay: f"{c[f'counted_{lay}_found']}/{c[f'counted_{lay}']}"
-                              for lay in ("scatter", "grid", "touching", "overlap", "pile") if c[f"counted_{lay}"]},
-        "wrong_examples": wrong[:12],
-        "unrendered_seeds": unrendered,
-        "weights": str(ident.path),
-    }
-    return res
+
+    def result(self, n: int, unrendered: list, weights: str) -> dict:
+        c, errors = self.c, self.errors
+        return {
+            "scenes": n,
+            "recall": c["counted_found"] / max(c["counted"], 1),
+            "precision": c["matched_detections"] / max(c["detections"], 1),
+            "identity_accuracy": c["id_ok"] / max(c["id_n"], 1),
+            "identity_wrong": c["id_wrong"] / max(c["id_n"], 1),
+            "identity_unknown": c["id_unknown"] / max(c["id_n"], 1),
+            "occluded_flag_right": c["occ_ok"] / max(c["occ_n"], 1),
+            "occluded_flag_missed": c["occ_missed"] / max(c["occ_n"], 1),
+            "median_centre_error_px": statistics.median(errors) if errors else float("nan"),
+            "p90_centre_error_px": float(np.percentile(errors, 90)) if errors else float("nan"),
+            "median_time_ms": 1000 * statistics.median(self.times) if self.times else float("nan"),
+            "median_cpu_ms": 1000 * statistics.median(self.cpu_times) if self.cpu_times else float("nan"),
+            "counted_cards": c["counted"],
+            "hidden_cards_found": f"{c['hidden_found']}/{c['hidden']}",
+            "cut_flagged": f"{c['cut_flagged']}/{c['cut_found']}",
+            "per_layout_recall": {lay: f"{c[f'counted_{lay}_found']}/{c[f'counted_{lay}']}"
+                                  for lay in ("scatter", "grid", "touching", "overlap", "pile") if c[f"counted_{lay}"]},
+            "wrong_examples": self.wrong[:12],
+            "unrendered_seeds": unrendered,
+            "weights": weights,
+        }
 
 
 def write_report(res: dict, path: Path, command: str, pile: dict | None = None, seed_base: int = SEED_BASE) -> None:
@@ -253,6 +279,19 @@ def write_report(res: dict, path: Path, command: str, pile: dict | None = None, 
              "Some wrong identities (seed, true, detected, confidence): " + str(res["wrong_examples"]), "",
              f"Scenes the renderer could not draw within {RENDER_MEMORY_BYTES >> 30} GiB (not scored): "
              + (", ".join(map(str, res["unrendered_seeds"])) or "none"), ""]
+    if "thorough" in res:
+        t = res["thorough"]
+        lines += ["## The thorough search (`detect(..., thorough=True)`, setting `thorough_search`)", "",
+                  "The same frames, with the detector also searching the whole table for card-size boxes on "
+                  "straight edges (cardbot/vision/rect_votes.py).", "",
+                  "| metric | default | thorough |", "|---|---|---|"]
+        for name, key in (("card recall", "recall"), ("precision", "precision"),
+                          ("identity accuracy", "identity_accuracy"), ("\"occluded\" flag right", "occluded_flag_right")):
+            lines.append(f"| {name} | {res[key]:.4f} | {t[key]:.4f} |")
+        lines += [f"| median centre error | {res['median_centre_error_px']:.3f} px | {t['median_centre_error_px']:.3f} px |",
+                  f"| median detect time per frame (wall) | {res['median_time_ms']:.1f} ms | {t['median_time_ms']:.1f} ms |",
+                  f"| median detect CPU time per frame | {res['median_cpu_ms']:.1f} ms | {t['median_cpu_ms']:.1f} ms |",
+                  "", "Recall per layout, thorough: " + ", ".join(f"{k} {v}" for k, v in t["per_layout_recall"].items()), ""]
     if pile is not None:
         lines += ["## Stress row: piles (outside the targets)", "",
                   f"{pile['scenes']} scenes of the \"pile\" layout (seeds {PILE_SEED_BASE}..{PILE_SEED_BASE + pile['scenes'] - 1}; "
@@ -263,6 +302,9 @@ def write_report(res: dict, path: Path, command: str, pile: dict | None = None, 
                   f"| identity accuracy (found, readable) | {pile['identity_accuracy']:.4f} |",
                   f"| median centre error | {pile['median_centre_error_px']:.3f} px |",
                   f"| median detect CPU time per frame | {pile['median_cpu_ms']:.1f} ms |", ""]
+        if "thorough" in pile:
+            lines += [f"Thorough search on the piles: recall {pile['thorough']['recall']:.4f}, precision "
+                      f"{pile['thorough']['precision']:.4f}, identity {pile['thorough']['identity_accuracy']:.4f}.", ""]
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text("\n".join(lines))
 
@@ -276,6 +318,7 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=Path, default=None, help="report path (default results/detect.md)")
     ap.add_argument("--pile", type=int, default=0, help="also score this many pile scenes (stress row)")
     ap.add_argument("--weights", type=Path, default=None, help="identifier weights (default: the shipped ones)")
+    ap.add_argument("--thorough", action="store_true", help="also score the detector's thorough search on the same frames")
     ap.add_argument("--seed-base", type=int, default=SEED_BASE,
                     help=f"first scene seed (default {SEED_BASE}, the benchmark's own scenes; develop on others)")
     args = ap.parse_args(argv)
@@ -284,8 +327,9 @@ def main(argv=None) -> int:
 
     with tempfile.TemporaryDirectory(prefix="bench-detect-") as tmp:
         cache = args.cache or Path(tmp)  # renders always go through the guarded child processes
-        res = run(n, cache, args.render_only, seed_base=args.seed_base, weights=args.weights)
-        pile = run(args.pile, cache, args.render_only, "pile", PILE_SEED_BASE, args.weights) if args.pile else None
+        res = run(n, cache, args.render_only, seed_base=args.seed_base, weights=args.weights, thorough=args.thorough)
+        pile = (run(args.pile, cache, args.render_only, "pile", PILE_SEED_BASE, args.weights, args.thorough)
+                if args.pile else None)
     if args.render_only:
         return 0
     for k, v in res.items():

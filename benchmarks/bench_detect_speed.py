@@ -1,4 +1,5 @@
-"""Detection time per frame at 720p and 1080p on this CPU (accuracy is bench_detect.py's job).
+"""Detection time per frame at 720p and 1080p on this CPU, and at 720p with the thorough search
+(accuracy is bench_detect.py's job).
 
     python benchmarks/bench_detect_speed.py [--frames 20] [--out benchmarks/results/detect_speed.md]
 
@@ -30,7 +31,7 @@ SIZES = ((1280, 720), (1920, 1080))
 LAYOUTS = ("scatter", "grid", "touching")
 
 
-def time_size(width: int, height: int, frames: int) -> dict:
+def time_size(width: int, height: int, frames: int, thorough: bool = False) -> dict:
     import cv2
     import torch
 
@@ -44,16 +45,17 @@ def time_size(width: int, height: int, frames: int) -> dict:
     h_i2t = np.linalg.inv(cam.homography_table_to_image())
     shots = [render(random_scene(800_000 + k, layout=LAYOUTS[k % 3], camera=cam), cam, k) for k in range(frames)]
     ident = load_identifier()
-    detect(shots[0].image_bgr, h_i2t, identifier=ident)  # warm-up: first-call allocations
+    detect(shots[0].image_bgr, h_i2t, identifier=ident, thorough=thorough)  # warm-up: first-call allocations
     wall, cpu, found, cards = [], [], 0, 0
     for shot in shots:
         t0, c0 = time.perf_counter(), time.process_time()
-        dets = detect(shot.image_bgr, h_i2t, identifier=ident)
+        dets = detect(shot.image_bgr, h_i2t, identifier=ident, thorough=thorough)
         wall.append((time.perf_counter() - t0) * 1000)
         cpu.append((time.process_time() - c0) * 1000)
         found += len(dets)
         cards += sum(1 for t in shot.cards if t.visible_fraction >= 0.5)
-    return {"size": f"{width}x{height}", "frames": frames, "wall_ms": statistics.median(wall),
+    return {"size": f"{width}x{height}" + (", thorough search" if thorough else ""), "frames": frames,
+            "wall_ms": statistics.median(wall),
             "cpu_ms": statistics.median(cpu), "max_wall_ms": max(wall), "detections": found, "cards": cards}
 
 
@@ -62,7 +64,7 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=20)
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "detect_speed.md")
     args = ap.parse_args()
-    rows = [time_size(w, h, args.frames) for w, h in SIZES]
+    rows = [time_size(w, h, args.frames) for w, h in SIZES] + [time_size(*SIZES[0], args.frames, thorough=True)]
     lines = ["# Detection time per frame", "",
              f"Command: `python benchmarks/bench_detect_speed.py --frames {args.frames}`", "",
              f"Machine: {platform.machine()}, {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f} at the end; "

@@ -39,7 +39,7 @@ class Entry:
 
 ENTRIES = (
     Entry("detect", "Detection accuracy and time (500 virtual scenes, 720p)",
-          ("benchmarks/bench_detect.py", "--pile", "100", "--out", "{out}"),
+          ("benchmarks/bench_detect.py", "--pile", "100", "--thorough", "--out", "{out}"),
           ("benchmarks/bench_detect.py", "--quick", "--out", "{out}"),
           "detect.md"),
     Entry("detect_speed", "Detection time per frame, 720p and 1080p",

@@ -51,13 +51,18 @@ class AssistantConfig:
     min_pick_mass: float = ip.MIN_PICK_MASS
     sim_time_scale: float = 50.0  # simulated arm speed-up
     align_place: bool = True  # snap the model's place to the cards' layout when it is close (interpret.align_place)
+    card_size_mm: tuple[float, float] = (63.0, 88.0)
+    min_confidence: float = 0.6  # the detector's: below it a card reads as unknown
+    thorough_search: bool = False  # the detector's thorough search (Settings.thorough_search)
 
     @classmethod
     def from_settings(cls, settings) -> "AssistantConfig":
         return cls(camera=settings.camera, arm=settings.arm, port=settings.port, weights=settings.weights,
                    calibration=settings.calibration,
                    frame_size_px=(settings.frame_width_px, settings.frame_height_px),
-                   arm_from_default=settings.sources.get("arm", "default") == "default")
+                   arm_from_default=settings.sources.get("arm", "default") == "default",
+                   card_size_mm=(settings.card_width_mm, settings.card_height_mm),
+                   min_confidence=settings.min_confidence, thorough_search=settings.thorough_search)
 
     @property
     def weights_path(self) -> Path:
@@ -270,7 +275,8 @@ class Assistant:
         from .vision.detector import detect
 
         # The calibration lets the detector use the known card size; it also fills centre_mm.
-        return tuple(detect(frame.image_bgr, self.calibration.px_to_table))
+        return tuple(detect(frame.image_bgr, self.calibration.px_to_table, min_confidence=self.config.min_confidence,
+                            card_size_mm=self.config.card_size_mm, thorough=self.config.thorough_search))
 
     def read(self, instruction: str) -> Reading:
         from .language import tokenize

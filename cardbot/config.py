@@ -28,6 +28,8 @@ class Settings:
     frame_width_px: int = 1280  # requested capture size for live cameras
     frame_height_px: int = 720
     min_confidence: float = 0.6  # below this a card is reported as unknown
+    thorough_search: bool = False  # also look for cards on straight edges all over the table (piles of
+    #                                overlapping cards, pale tables): more cards found, more time per frame
     verbose: bool = False
     # where each value came from: "default", a file path, "env CARDBOT_X" or "flag"
     sources: Mapping[str, str] = field(default_factory=dict, compare=False, repr=False)

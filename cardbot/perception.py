@@ -17,6 +17,9 @@ ImageToTable = Callable[[np.ndarray], np.ndarray]  # (N, 2) px -> (N, 2) mm
 class Perception:
     image_to_table: Optional[ImageToTable]  # None when the camera is not calibrated
     calibration_note: str  # said once to the user: which calibration is in use, or that there is none
+    card_size_mm: tuple[float, float] = (63.0, 88.0)
+    min_confidence: float = 0.6
+    thorough: bool = False  # the detector's thorough search (Settings.thorough_search)
 
     @property
     def calibrated(self) -> bool:
@@ -28,11 +31,13 @@ class Perception:
         from .calibration import resolve_calibration
 
         cal, note = resolve_calibration(settings, source.spec)
-        return cls(cal.px_to_table if cal is not None else None, note)
+        return cls(cal.px_to_table if cal is not None else None, note,
+                   (settings.card_width_mm, settings.card_height_mm), settings.min_confidence, settings.thorough_search)
 
     def detect(self, frame: Frame) -> list:
         """The cards in the frame; with a calibration the detector also uses the known card size,
         and each card gets its centre in table mm (lens distortion undone by the calibration)."""
         from .vision.detector import detect
 
-        return detect(frame.image_bgr, self.image_to_table)
+        return detect(frame.image_bgr, self.image_to_table, min_confidence=self.min_confidence,
+                      card_size_mm=self.card_size_mm, thorough=self.thorough)

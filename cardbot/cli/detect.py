@@ -36,13 +36,16 @@ def register(app: typer.Typer) -> None:
         as_json: Annotated[bool, typer.Option("--json", help="Print a JSON list for scripts.")] = False,
         overlay: Annotated[Optional[Path], typer.Option("--overlay", help="Write the frame with outlines and labels to this PNG/JPEG.")] = None,
         watch: Annotated[bool, typer.Option("--watch", help="Keep detecting from a live source until Ctrl-C.")] = False,
+        thorough: Annotated[Optional[bool], typer.Option(
+            "--thorough/--no-thorough", help="Also search the whole table for cards on straight edges (piles, "
+            "pale tables; slower). Setting: thorough_search.")] = None,
     ) -> None:
         """Find and identify every card the camera sees."""
         from ..camera import EndOfStream, open_source
         from ..overlay import draw_detections, write_image
         from ..perception import Perception
 
-        settings = settings_of(ctx).with_flags(camera=camera)
+        settings = settings_of(ctx).with_flags(camera=camera, thorough_search=thorough)
         if watch:
             from ..inference import prefer_torch
 

@@ -45,6 +45,8 @@ def blocks(
     threads: Annotated[int, typer.Option("--threads", help="torch threads per process.")] = 1,
     seed: Annotated[int, typer.Option("--seed")] = 0,
     set_: Annotated[list[str], typer.Option("--set", help="Override a recipe field: model.X=, aug.X= or a train field.")] = [],
+    init_from: Annotated[Optional[Path], typer.Option("--init-from", help="Start from this checkpoint's vocabulary and "
+                                                      "weights (fine-tuning; the optimiser starts anew).")] = None,
 ) -> None:
     """Train Lang-UNet on the Blocks corpus (Adam, best-on-dev checkpoint, resumable; torchrun for DDP)."""
     import dataclasses
@@ -70,7 +72,7 @@ def blocks(
             "selection": "digit, A0, 20-block start states, < 40 tokens"}
     target = out_path or data_dir() / "runs" / "blocks-lang-unet.pt"
     err.print(f"training on {len(train_ex)} instructions, selecting on {len(dev_ex)} dev; best -> {target}")
-    result = train(train_ex, dev_ex, target, cfg, data_meta=meta, resume=resume)
+    result = train(train_ex, dev_ex, target, cfg, data_meta=meta, resume=resume, init_from=init_from)
     if result["history"]:
         best = max(result["history"], key=lambda r: r["dev"]["start"]["ta"] + r["dev"]["end"]["ta"])
         out.print(f"best epoch {best['epoch']}: dev start TA {best['dev']['start']['ta']:.2%}, "

@@ -231,18 +231,21 @@ def _visible_corners(upright: np.ndarray, covers: list[np.ndarray], size_mm: tup
 
 def detect(image_bgr: np.ndarray, image_to_table=None, *,
            identifier: Identifier | None = None, min_confidence: float = 0.6,
-           card_size_mm: tuple[float, float] = CARD_SIZE_MM) -> list[Detection]:
+           card_size_mm: tuple[float, float] = CARD_SIZE_MM, thorough: bool = False) -> list[Detection]:
     """Find and read every card in a BGR frame, sorted top-to-bottom then left-to-right.
 
     image_to_table: None, a 3x3 image px -> table mm homography, or a callable mapping (N, 2)
     px to (N, 2) mm; with it, the known card size helps to find cards and center_mm is set
     (through the callable itself when one is given, so lens distortion is respected).
+    thorough (calibrated frames): also search the whole table for cards of the known size on
+    straight edges (cards in piles, on pale tables); see benchmarks/results/detect*.md for what
+    it finds and costs.
     """
     image = check_bgr_image(image_bgr)
     h_img_to_table = check_homography(image_to_table, image.shape)
     to_mm = image_to_table if callable(image_to_table) else None
     ident = identifier if identifier is not None else load_identifier()
-    quads = find_card_quads(image, h_img_to_table, card_size_mm)
+    quads = find_card_quads(image, h_img_to_table, card_size_mm, thorough)
     touching = _overlapping(quads)
     if any(touching):
         on_top, maybe = _stacking(quads, touching, cv2.cvtColor(image, cv2.COLOR_BGR2GRAY))
@@ -314,7 +317,7 @@ def _guessed(q: CardQuad) -> bool:
     of touching cards) and then found on only half its sides or fewer.
     Such an outline is reported only when its index can be read; a real card that is not
     read almost always shows a cleaner outline too (at least one sharp side and its region)."""
-    return (q.kind in ("partial", "line2") or q.edge_support == 0.0
+    return (q.kind in ("partial", "line2", "vote") or q.edge_support == 0.0
             or (q.kind == "line" and q.edge_support <= 0.5) or (q.kind == "grid" and q.edge_support <= 0.25))
 
 

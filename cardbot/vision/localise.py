@@ -24,9 +24,10 @@ import cv2
 import numpy as np
 
 from .court_candidates import court_candidates
-from .line_hypotheses import line_proposals, overlaps
+from .line_hypotheses import edge_segments, line_proposals, overlaps, unexplained_face
 from .outline import (GOOD_FILL, MAX_AREA_FRAC, MIN_AREA_FRAC, WORK_LONG_SIDE_PX, CardQuad, FrameContext,
                       angles_ok, same_place)
+from .rect_votes import rect_proposals
 from .quad_fit import contour_areas, order_clockwise, poly_area, refine_quad, touches_border
 from .region_candidates import region_candidates
 from .segment import grey_blur_of, light_chroma, region_masks, unclipped_cast, white_cast
@@ -71,11 +72,13 @@ def _dedupe(quads: list, merge_near: bool = False) -> list:
 
 
 def find_card_quads(image_bgr: np.ndarray, h_img_to_table: np.ndarray | None = None,
-                    card_size_mm: tuple[float, float] = (63.0, 88.0)) -> list[CardQuad]:
+                    card_size_mm: tuple[float, float] = (63.0, 88.0), thorough: bool = False) -> list[CardQuad]:
     """Every card-like outline in the frame, in full-resolution pixels, unsorted.
 
     With an image->table homography the known card size is used to reject what is not a
-    card, to split regions of several touching cards and to complete partly hidden ones.
+    card, to split regions of several touching cards and to complete partly hidden ones;
+    thorough also searches the whole table for card-size boxes on straight edges (more cards
+    found in piles and on pale tables, for more time per frame).
     """
     h, w = image_bgr.shape[:2]
     scale = min(1.0, WORK_LONG_SIDE_PX / max(h, w))
@@ -126,22 +129,31 @@ def find_card_quads(image_bgr: np.ndarray, h_img_to_table: np.ndarray | None = N
     quads = _dedupe(refined, merge_near=True)
     if h_img_to_table is None:
         return _similar_sizes(quads)
-    return _line_cards(quads, gray, ctx)
+    return _line_cards(quads, gray, ctx, thorough)
 
 
-def _line_cards(found: list[CardQuad], gray: np.ndarray, ctx: FrameContext) -> list[CardQuad]:
+def _line_cards(found: list[CardQuad], gray: np.ndarray, ctx: FrameContext, thorough: bool) -> list[CardQuad]:
     """found plus the cards the regions missed (merged with touching or overlapping
-    neighbours), proposed along straight edges with the known card size and refined like the
-    others. A weak outline (rebuilt from a corner, half its sides on edges) does not keep a
+    neighbours), proposed along straight edges with the known card size (and, if thorough,
+    voted for by edges anywhere: rect_votes.py) and refined like the others. A weak outline (rebuilt from a corner, half its sides on edges) does not keep a
     proposal out; a proposal that refines onto three or more edges replaces it."""
     w, h = ctx.full_size
     weak = [q.kind == "partial" and q.edge_support <= 0.5 for q in found]
     strong = [q for q, wk in zip(found, weak) if not wk]
     weak_quads = [q for q, wk in zip(found, weak) if wk]
     out: list[CardQuad] = []
+    known = [q.corners_px for q in strong]
+    segs = edge_segments(ctx.grey_blur, unexplained_face(ctx.filled, ctx.scale, ctx.h_img_to_table, ctx.card_size_mm,
+                                                         known), ctx.card_size_mm)
     props = [CardQuad(order_clockwise(quad), 0.9, touches_border(quad, w, h, 1.0), 0.0, "line2" if two else "line")
              for quad, two in line_proposals(ctx.lab[:, :, 0], ctx.filled, ctx.scale, ctx.h_img_to_table,
-                                        ctx.card_size_mm, [q.corners_px for q in strong], blur=ctx.grey_blur)]
+                                        ctx.card_size_mm, known, blur=ctx.grey_blur, segs_work=segs)]
+    if thorough:
+        # then card-size boxes voted for by the edges anywhere on the table, which need not end
+        # at a card's corner nor lie on the face mask (a pile no region fits, a pale table)
+        votes = [CardQuad(order_clockwise(quad), 0.9, touches_border(quad, w, h, 1.0), 0.0, "vote")
+                 for quad in rect_proposals(ctx, [q.corners_px for q in found])]
+        props += [v for v in votes if not any(same_place(v, p) for p in props)]
     for q, snap in zip(props, snap_all(props, gray, ctx)):
         r = judge(q, *snap, ctx)
         if r is None or not angles_ok(r.corners_px):

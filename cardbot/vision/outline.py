@@ -29,7 +29,8 @@ class CardQuad:
     edge_support: float  # fraction of the sides that locked onto a sharp edge (0..1)
     kind: str = "region"  # where it came from: "region", "grid" (cell of touching cards),
     # "partial" (extended under an occluder), "hole" (a court picture or a shadow-ringed card),
-    # "line" (rebuilt along straight edges), "line2" (the same, on only two opposite sides)
+    # "line" (rebuilt along straight edges), "line2" (the same, on only two opposite sides),
+    # "vote" (a card-size box on edges anywhere on the table, rect_votes.py)
 
 
 @dataclass(frozen=True)

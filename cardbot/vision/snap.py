@@ -20,7 +20,7 @@ def snap_all(qs: list[CardQuad], gray: np.ndarray, ctx: FrameContext) -> list[tu
     quads = np.array([q.corners_px for q in qs], np.float64)  # (Q, 4, 2)
     skip = np.array([[q.cut and touches_border(np.array([q.corners_px[i], q.corners_px[(i + 1) % 4]]), w, h, 3.0 / scale)
                       for i in range(4)] for q in qs])  # (Q, 4)
-    guess = np.array([q.kind in ("hole", "line", "line2") for q in qs])
+    guess = np.array([q.kind in ("hole", "line", "line2", "vote") for q in qs])
     # the region sits about 2 working px inside the true edge: search past that, then finely
     # a rectangle guessed from a hole or a line sits off by up to its shadow's width: search wider
     search = np.where(guess, 6.0, 3.0) / scale + 2.0
@@ -56,8 +56,10 @@ def judge(q: CardQuad, refined: np.ndarray, support: float, locked: tuple, ctx: 
     # rectangle guessed from the card size must sit on at least two of them, a grid cell
     # (touching cards, whose shared sides can be faint) on one; a clean quad region needs
     # none (a white card on a white table shows hardly any edge)
-    guessed = q.kind in ("grid", "hole", "line", "line2")
+    guessed = q.kind in ("grid", "hole", "line", "line2", "vote")
     need = GRID_NEED if q.kind == "grid" else (0.5 if guessed or q.kind == "partial" or q.fill < GOOD_FILL else 0.0)
+    if q.kind == "vote":  # voted for by three sides' edges: three of them must hold after refinement
+        need = 0.75
     # (a card cut by the image edge may show too few sides, but only a real region gets that
     # benefit: a guessed rectangle at the edge of the frame is as likely table as card)
     if support < need and not (cut and q.kind == "region"):
@@ -97,6 +99,29 @@ def _complete_by_size(quad: np.ndarray, locked: tuple, ctx: FrameContext) -> np.
 def _margin_is_card(quad_px: np.ndarray, ctx: FrameContext, support: float, need_contrast: bool) -> bool:
     """A card's white margin is grey (low chroma) and, unless its edges are sharp, brighter
     than what lies just outside it (paper, sticky notes and table patches fail this)."""
+    inner, outer = _margin_samples(quad_px, ctx)
+    if not _grey(inner, ctx):
+        return False
+    if not need_contrast:
+        return True
+    if support >= 0.5:
+        return True
+    return _median_u8(inner[:, 0]) - _median_u8(outer[:, 0]) > 10
+
+
+def margin_is_grey(quad_px: np.ndarray, ctx: FrameContext) -> bool:
+    """Whether the band just inside an outline (full px) is as grey as a card's white margin."""
+    return _grey(_margin_samples(quad_px, ctx)[0], ctx)
+
+
+def _grey(inner: np.ndarray, ctx: FrameContext) -> bool:
+    cast = ctx.cast if ctx.margin_cast is None else max(ctx.cast, ctx.margin_cast)
+    return _median_u8(inner[:, 1]) <= cast + 30
+
+
+def _margin_samples(quad_px: np.ndarray, ctx: FrameContext) -> tuple[np.ndarray, np.ndarray]:
+    """(36, 2) uint8 lightness and chroma just inside each side of an outline (full px), and
+    (36, 2) just outside it."""
     q = np.asarray(quad_px) * ctx.scale  # (4, 2) working px
     centre = q.mean(axis=0)
     pts = q[:, None, :] + _MARGIN_T[None, :, None] * (q[[1, 2, 3, 0]] - q)[:, None, :]  # (4, 9, 2) along each side
@@ -107,15 +132,7 @@ def _margin_is_card(quad_px: np.ndarray, ctx: FrameContext, support: float, need
     cols = np.minimum(np.maximum(both[:, 0], 0), sw - 1)  # (72,) clamped onto the frame
     rows = np.minimum(np.maximum(both[:, 1], 0), sh - 1)
     vals = ctx.lab[rows, cols]  # (72, 2) uint8 lightness, chroma
-    inner, outer = vals[:36], vals[36:]
-    cast = ctx.cast if ctx.margin_cast is None else max(ctx.cast, ctx.margin_cast)
-    if _median_u8(inner[:, 1]) > cast + 30:
-        return False
-    if not need_contrast:
-        return True
-    if support >= 0.5:
-        return True
-    return _median_u8(inner[:, 0]) - _median_u8(outer[:, 0]) > 10
+    return vals[:36], vals[36:]
 
 
 def _median_u8(x: np.ndarray) -> float:
