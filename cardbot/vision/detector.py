@@ -318,7 +318,7 @@ def _guessed(q: CardQuad) -> bool:
     Such an outline is reported only when its index can be read; a real card that is not
     read almost always shows a cleaner outline too (at least one sharp side and its region)."""
     return (q.kind in ("partial", "line2", "vote") or q.edge_support == 0.0
-            or (q.kind == "line" and q.edge_support <= 0.5) or (q.kind == "grid" and q.edge_support <= 0.25))
+            or (q.kind == "line" and q.edge_support <= 0.5) or (q.kind == "grid" and q.edge_support <= 0.5))
 
 
 def upright_corners_turned(corners: np.ndarray) -> np.ndarray:

@@ -135,10 +135,13 @@ def find_card_quads(image_bgr: np.ndarray, h_img_to_table: np.ndarray | None = N
 def _line_cards(found: list[CardQuad], gray: np.ndarray, ctx: FrameContext, thorough: bool) -> list[CardQuad]:
     """found plus the cards the regions missed (merged with touching or overlapping
     neighbours), proposed along straight edges with the known card size (and, if thorough,
-    voted for by edges anywhere: rect_votes.py) and refined like the others. A weak outline (rebuilt from a corner, half its sides on edges) does not keep a
-    proposal out; a proposal that refines onto three or more edges replaces it."""
+    voted for by edges anywhere: rect_votes.py) and refined like the others. A weak outline
+    (half its sides or fewer on edges) does not keep a proposal out; a proposal that refines
+    onto three or more edges replaces it."""
     w, h = ctx.full_size
-    weak = [q.kind == "partial" and q.edge_support <= 0.5 for q in found]
+    # an outline on half its sides or fewer (rebuilt from a corner, a cell of a touching group,
+    # a picture frame, a region with faint edges) gives way to a proposal that refines onto more
+    weak = [q.edge_support <= 0.5 for q in found]
     strong = [q for q, wk in zip(found, weak) if not wk]
     weak_quads = [q for q, wk in zip(found, weak) if wk]
     out: list[CardQuad] = []
