@@ -53,7 +53,7 @@ class AssistantConfig:
     align_place: bool = True  # snap the model's place to the cards' layout when it is close (interpret.align_place)
     card_size_mm: tuple[float, float] = (63.0, 88.0)
     min_confidence: float = 0.6  # the detector's: below it a card reads as unknown
-    thorough_search: bool = False  # the detector's thorough search (Settings.thorough_search)
+    thorough_search: bool = True  # the detector's thorough search (one frame per instruction: worth its time)
 
     @classmethod
     def from_settings(cls, settings) -> "AssistantConfig":
@@ -62,7 +62,7 @@ class AssistantConfig:
                    frame_size_px=(settings.frame_width_px, settings.frame_height_px),
                    arm_from_default=settings.sources.get("arm", "default") == "default",
                    card_size_mm=(settings.card_width_mm, settings.card_height_mm),
-                   min_confidence=settings.min_confidence, thorough_search=settings.thorough_search)
+                   min_confidence=settings.min_confidence, thorough_search=settings.thorough_for(True))
 
     @property
     def weights_path(self) -> Path:

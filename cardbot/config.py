@@ -28,8 +28,9 @@ class Settings:
     frame_width_px: int = 1280  # requested capture size for live cameras
     frame_height_px: int = 720
     min_confidence: float = 0.6  # below this a card is reported as unknown
-    thorough_search: bool = False  # also look for cards on straight edges all over the table (piles of
-    #                                overlapping cards, pale tables): more cards found, more time per frame
+    thorough_search: str = "auto"  # on | off | auto: the detector also looks for cards on straight edges all
+    #                                over the table (piles, pale tables): more cards found, more time per frame;
+    #                                auto: on for single frames (say, the REPL, detect), off for detect --watch
     verbose: bool = False
     # where each value came from: "default", a file path, "env CARDBOT_X" or "flag"
     sources: Mapping[str, str] = field(default_factory=dict, compare=False, repr=False)
@@ -43,8 +44,15 @@ class Settings:
         sources = dict(self.sources) | {k: "flag" for k in given}
         return dataclasses.replace(self, **given, sources=sources)
 
+    def thorough_for(self, single_frame: bool) -> bool:
+        """Whether the detector searches thoroughly (thorough_search, with auto decided by the use)."""
+        return self.thorough_search == "on" or (self.thorough_search == "auto" and single_frame)
+
     def items(self) -> list[tuple[str, Any, str]]:
         return [(n, getattr(self, n), self.sources.get(n, "default")) for n in sorted(_names())]
+
+
+_CHOICES = {"thorough_search": ("auto", "on", "off")}  # string settings with a fixed set of values
 
 
 def _names() -> set[str]:
@@ -73,6 +81,8 @@ def _coerce(name: str, raw: Any, origin: str) -> Any:
             if isinstance(raw, bool):
                 raise ValueError(raw)
             return float(raw)
+        if name in _CHOICES and str(raw) not in _CHOICES[name]:
+            raise ConfigError(f"{origin}: {name} = {raw!r} is not one of {', '.join(_CHOICES[name])}; fix or remove it")
         return str(raw)
     except (TypeError, ValueError):
         raise ConfigError(

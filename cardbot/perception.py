@@ -19,20 +19,22 @@ class Perception:
     calibration_note: str  # said once to the user: which calibration is in use, or that there is none
     card_size_mm: tuple[float, float] = (63.0, 88.0)
     min_confidence: float = 0.6
-    thorough: bool = False  # the detector's thorough search (Settings.thorough_search)
+    thorough: bool = False  # the detector's thorough search (Settings.thorough_for)
 
     @property
     def calibrated(self) -> bool:
         return self.image_to_table is not None
 
     @classmethod
-    def for_source(cls, source: FrameSource, settings: Settings) -> "Perception":
-        """Use the calibration the settings name, the shipped one for the virtual tabletop, or the newest."""
+    def for_source(cls, source: FrameSource, settings: Settings, single_frame: bool = True) -> "Perception":
+        """Use the calibration the settings name, the shipped one for the virtual tabletop, or the newest.
+        single_frame: one frame is wanted, not a stream (the thorough search's "auto" is on)."""
         from .calibration import resolve_calibration
 
         cal, note = resolve_calibration(settings, source.spec)
         return cls(cal.px_to_table if cal is not None else None, note,
-                   (settings.card_width_mm, settings.card_height_mm), settings.min_confidence, settings.thorough_search)
+                   (settings.card_width_mm, settings.card_height_mm), settings.min_confidence,
+                   settings.thorough_for(single_frame))
 
     def detect(self, frame: Frame) -> list:
         """The cards in the frame; with a calibration the detector also uses the known card size,

@@ -107,3 +107,20 @@ def test_bad_camera_is_one_red_line(spec, fragment):
 def test_bad_overlay_path(tmp_path):
     r = runner.invoke(app, ["detect", "--camera", "sim:2", "--overlay", str(tmp_path / "nope" / "o.png")])
     assert r.exit_code == 2 and "does not exist" in r.stderr
+
+
+def test_thorough_search_is_on_for_one_frame_and_off_when_watching(tmp_path, sim_frame, monkeypatch):
+    import cardbot.vision.detector as detector
+
+    real, asked = detector.detect, []
+
+    def recording(*args, **kwargs):
+        asked.append(kwargs.get("thorough"))
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(detector, "detect", recording)
+    assert runner.invoke(app, ["detect", "--camera", "sim:11", "--json"]).exit_code == 0
+    assert runner.invoke(app, ["detect", "--camera", "sim:11", "--json", "--no-thorough"]).exit_code == 0
+    cv2.imwrite(str(tmp_path / "a.png"), sim_frame.image_bgr)
+    assert runner.invoke(app, ["detect", "--camera", str(tmp_path), "--watch", "--json"]).exit_code == 0
+    assert asked == [True, False, False]

@@ -50,3 +50,15 @@ def test_bad_env_value_and_missing_file(tmp_path):
 def test_unknown_flag_is_refused():
     with pytest.raises(ConfigError, match="unknown setting"):
         Settings().with_flags(colour="red")
+
+
+def test_thorough_search_is_on_off_or_auto_by_use(tmp_path):
+    auto = load_settings(environ={"CARDBOT_HOME": str(tmp_path)})
+    assert auto.thorough_search == "auto"
+    assert auto.thorough_for(single_frame=True) and not auto.thorough_for(single_frame=False)
+    on = load_settings(environ={"CARDBOT_HOME": str(tmp_path), "CARDBOT_THOROUGH_SEARCH": "on"})
+    assert on.thorough_for(single_frame=False)
+    off = auto.with_flags(thorough_search="off")
+    assert not off.thorough_for(single_frame=True) and off.sources["thorough_search"] == "flag"
+    with pytest.raises(ConfigError, match="thorough_search = 'sometimes' is not one of auto, on, off"):
+        load_settings(environ={"CARDBOT_HOME": str(tmp_path), "CARDBOT_THOROUGH_SEARCH": "sometimes"})

@@ -38,20 +38,21 @@ def register(app: typer.Typer) -> None:
         watch: Annotated[bool, typer.Option("--watch", help="Keep detecting from a live source until Ctrl-C.")] = False,
         thorough: Annotated[Optional[bool], typer.Option(
             "--thorough/--no-thorough", help="Also search the whole table for cards on straight edges (piles, "
-            "pale tables; slower). Setting: thorough_search.")] = None,
+            "pale tables; slower). Default: on for one frame, off with --watch (setting thorough_search).")] = None,
     ) -> None:
         """Find and identify every card the camera sees."""
         from ..camera import EndOfStream, open_source
         from ..overlay import draw_detections, write_image
         from ..perception import Perception
 
-        settings = settings_of(ctx).with_flags(camera=camera, thorough_search=thorough)
+        settings = settings_of(ctx).with_flags(camera=camera,
+                                                thorough_search=None if thorough is None else ("on" if thorough else "off"))
         if watch:
             from ..inference import prefer_torch
 
             prefer_torch()  # many frames
         with open_source(settings.camera, settings.frame_width_px, settings.frame_height_px) as source:
-            perception = Perception.for_source(source, settings)
+            perception = Perception.for_source(source, settings, single_frame=not watch)
             if perception.calibration_note:
                 err.print(perception.calibration_note)
             if not watch:
