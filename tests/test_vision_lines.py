@@ -175,7 +175,7 @@ def test_stacking_reads_the_order_from_the_edges_even_for_two_whole_outlines():
     on_top, maybe = _stacking(quads, [[1], [0]], gray)
     assert on_top == [[1], []] and maybe == [[], []]
     assert _occluded(quads, on_top, maybe) == [True, False]
-    assert _occluded(quads, [[], []], [[1], [0]]) == [False, False]  # order unknown, equally whole: neither
+    assert _occluded(quads, [[], []], [[1], [0]]) == [True, True]  # order unknown: both (neither looks free)
 
     # A drawn over B instead: A's outline is the one that shows inside B
     flipped = np.full_like(gray, 45)

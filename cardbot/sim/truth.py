@@ -24,7 +24,7 @@ class CardTruth:
     center_px: tuple[float, float]
     angle_deg: float
     visible_fraction: float  # share of the face visible after cards on top and the image edge
-    occluded: bool  # another card overlaps it
+    occluded: bool  # another card lies on part of its face
     cut: bool  # part of it is outside the image
     covered_by: tuple[str, ...]  # codes of the cards lying over it, bottom to top
     z_index: int = 0  # position in the scene's z-order (0 = bottom)
@@ -54,9 +54,11 @@ def compute_truth(scene: Scene, camera: CameraModel, grid_step_mm: float = 1.0) 
         covered_by = []
         for j in range(i + 1, n):
             area, _ = cv2.intersectConvexConvex(polys[i].astype(np.float32), polys[j].astype(np.float32))
-            if area > 0.5:  # mm^2: touching cards do not count as covering
-                covered_by.append(scene.cards[j].code)
-                visible &= ~inside_card(scene.cards[j], size, samples, radii[j])
+            if area > 0.5:  # mm^2: the rectangles overlap; covering means lying on some of the face
+                under = inside_card(scene.cards[j], size, samples, radii[j])
+                if under.any():  # (touching cards whose rounded corners only meet cover nothing)
+                    covered_by.append(scene.cards[j].code)
+                    visible &= ~under
         corners_px, centre_px = parts[n + i], parts[2 * n + i][0]
         out.append(CardTruth(card.code, polys[i], corners_px, card.center_mm, (float(centre_px[0]), float(centre_px[1])),
                              card.angle_deg, float(visible.mean()), bool(covered_by), cut, tuple(covered_by), i))
