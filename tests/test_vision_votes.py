@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
+from topdown import card_px, table_to_image
 
 from cardbot.vision.outline import FrameContext
 from cardbot.vision.rect_votes import rect_proposals
@@ -17,15 +18,11 @@ SCALE = 640 / W  # the localiser's working scale for this frame
 
 def _table_to_image() -> np.ndarray:
     """Table mm (y up, origin at the frame centre) -> image px, 2 px/mm, looking straight down."""
-    return np.array([[PX_PER_MM, 0, W / 2], [0, -PX_PER_MM, H / 2], [0, 0, 1.0]])
+    return table_to_image(W, H, PX_PER_MM)
 
 
 def _card_px(centre_mm, angle_deg: float) -> np.ndarray:
-    t = np.radians(angle_deg)
-    u, v = np.array([np.cos(t), np.sin(t)]), np.array([-np.sin(t), np.cos(t)])
-    c = np.asarray(centre_mm, float)
-    mm = np.array([c - 31.5 * u - 44 * v, c + 31.5 * u - 44 * v, c + 31.5 * u + 44 * v, c - 31.5 * u + 44 * v])
-    return cv2.perspectiveTransform(mm.reshape(1, -1, 2), _table_to_image())[0]
+    return card_px(centre_mm, angle_deg, _table_to_image())
 
 
 CARDS = [((-130.0, 40.0), 17.0), ((20.0, -50.0), -33.0), ((150.0, 60.0), 61.0)]

@@ -92,7 +92,7 @@ def rect_proposals(ctx: FrameContext, known_px: list[np.ndarray], max_out: int =
     return [q for q in quads if margin_is_grey(q, ctx)]
 
 
-def _top_view(gray_work, scale, h_img_to_table):
+def _top_view(gray_work: np.ndarray, scale: float, h_img_to_table: np.ndarray) -> tuple | None:
     """(view uint8, valid mask, full px -> view px 3x3, view px -> table mm 3x3) of the table
     the frame shows, or None."""
     h, w = gray_work.shape
@@ -156,7 +156,7 @@ def _polarity_maps(gx: np.ndarray, gy: np.ndarray, inside: np.ndarray) -> list[t
     k = np.ones((1, 2 * SLACK_PX + 1), np.uint8)
     out = []
     for g, sign, vertical in ((gx, 1.0, True), (gx, -1.0, True), (gy, 1.0, False), (gy, -1.0, False)):
-        resp = g * sign if sign > 0 else -g
+        resp = g * sign  # a copy: g is shared by two sides
         resp[~inside] = 0.0
         hit = cv2.dilate((resp > EDGE_MIN).view(np.uint8), k if vertical else k.T).astype(np.float32)
         graded = np.clip(resp * (0.5 / EDGE_MIN), 0.0, 1.0)
@@ -206,5 +206,6 @@ def _peaks(score: np.ndarray, seen: np.ndarray, short_px: float) -> np.ndarray:
 
 
 def _overlap_share(a: np.ndarray, b: np.ndarray) -> float:
+    """The share of convex polygon a's area that convex polygon b covers."""
     inter, _ = cv2.intersectConvexConvex(a.astype(np.float32), b.astype(np.float32))
     return inter / max(abs(cv2.contourArea(a.astype(np.float32))), 1e-9)
