@@ -33,24 +33,34 @@ def overlaps(q: np.ndarray, others: list[np.ndarray], share: float) -> bool:
 
 def line_proposals(gray_work: np.ndarray, filled_face: np.ndarray, scale: float, h_img_to_table: np.ndarray,
                    size_mm: tuple[float, float], known_px: list[np.ndarray],
-                   blur: np.ndarray | None = None, left: tuple | None = None,
-                   segs_work: np.ndarray | None = None) -> list[tuple]:
+                   blur: np.ndarray | None = None) -> list[tuple]:
     """[(coarse card quad (4, 2) in full-res image px, whether only two sides back it)], best
     first, for cards not in known_px.
 
     gray_work, filled_face: (h, w) uint8 working-scale grey image and face mask (holes filled);
     scale: working / full px; known_px: outlines already found (full-res px); blur: gray_work
-    after a 3x3 Gaussian, when the caller has it (segment.grey_blur_of); left: what
-    unexplained_face returns for these, and segs_work what edge_segments returns, when the
-    caller has them."""
+    after a 3x3 Gaussian, when the caller has it (segment.grey_blur_of)."""
+    h, w = gray_work.shape
+    wmm, hmm = size_mm
+    known_mask = np.zeros((h, w), np.uint8)
+    for q in known_px:
+        cv2.fillConvexPoly(known_mask, np.round(q * scale).astype(np.int32), 255)
+    left = filled_face & ~cv2.dilate(known_mask, np.ones((5, 5), np.uint8))
+    left = cv2.morphologyEx(left, cv2.MORPH_OPEN, np.ones((5, 5), np.uint8))
+    card_px = _card_area_px(h_img_to_table, scale, (w, h), size_mm)
+    if cv2.countNonZero(left) < 0.3 * card_px:
+        return []  # (the early returns below too: nothing to propose)
     if blur is None:
         blur = cv2.GaussianBlur(gray_work, (3, 3), 0)
-    if segs_work is None:
-        segs_work = edge_segments(blur, left or unexplained_face(filled_face, scale, h_img_to_table, size_mm, known_px),
-                                  size_mm)
-    if not len(segs_work):
-        return []  # (the early returns below too: nothing to propose)
-    segs = segs_work / scale  # full-res px
+    edges = cv2.Canny(blur, 10, 30, L2gradient=True)
+    edges &= cv2.dilate(left, np.ones((9, 9), np.uint8))
+    min_len = max(10, int(0.45 * np.sqrt(card_px / (hmm / wmm))))  # about half a short side
+    segs = cv2.HoughLinesP(edges, 1, np.pi / 180, threshold=max(10, min_len // 2), minLineLength=min_len, maxLineGap=4)
+    if segs is None:
+        return []
+    segs = segs.reshape(-1, 4).astype(np.float64)
+    lengths = np.hypot(segs[:, 2] - segs[:, 0], segs[:, 3] - segs[:, 1])
+    segs = segs[np.argsort(-lengths)[:MAX_SEGMENTS]] / scale  # full-res px
     rects = _proposals_mm(segs, h_img_to_table, size_mm)
     if not len(rects):
         return []
@@ -90,38 +100,6 @@ def line_proposals(gray_work: np.ndarray, filled_face: np.ndarray, scale: float,
         kept.append((quads[i], bool(two[i])))
         copies.append(q)
     return kept
-
-
-def edge_segments(blur: np.ndarray, left: tuple, size_mm) -> np.ndarray:
-    """(S, 4) the longest straight edge segments (x0, y0, x1, y1 working px) in and around the
-    unexplained face (left: what unexplained_face returns), at least about half a card's short
-    side long; none when too little face is left unexplained to hold a card."""
-    mask, card_px = left
-    if cv2.countNonZero(mask) < 0.3 * card_px:
-        return np.zeros((0, 4))
-    wmm, hmm = size_mm
-    edges = cv2.Canny(blur, 10, 30, L2gradient=True)
-    edges &= cv2.dilate(mask, np.ones((9, 9), np.uint8))
-    min_len = max(10, int(0.45 * np.sqrt(card_px / (hmm / wmm))))  # about half a short side
-    segs = cv2.HoughLinesP(edges, 1, np.pi / 180, threshold=max(10, min_len // 2), minLineLength=min_len, maxLineGap=4)
-    if segs is None:
-        return np.zeros((0, 4))
-    segs = segs.reshape(-1, 4).astype(np.float64)
-    lengths = np.hypot(segs[:, 2] - segs[:, 0], segs[:, 3] - segs[:, 1])
-    return segs[np.argsort(-lengths)[:MAX_SEGMENTS]]
-
-
-def unexplained_face(filled_face: np.ndarray, scale: float, h_img_to_table: np.ndarray, size_mm,
-                     known_px: list[np.ndarray]) -> tuple[np.ndarray, float]:
-    """(the face mask (working px) that no known outline covers, opened so that slivers along
-    their borders go; a card's area in working px at the middle of the frame)."""
-    h, w = filled_face.shape
-    known_mask = np.zeros((h, w), np.uint8)
-    for q in known_px:
-        cv2.fillConvexPoly(known_mask, np.round(q * scale).astype(np.int32), 255)
-    left = filled_face & ~cv2.dilate(known_mask, np.ones((5, 5), np.uint8))
-    left = cv2.morphologyEx(left, cv2.MORPH_OPEN, np.ones((5, 5), np.uint8))
-    return left, _card_area_px(h_img_to_table, scale, (w, h), size_mm)
 
 
 def _card_area_px(h_img_to_table, scale, work_wh, size_mm) -> float:

@@ -24,7 +24,7 @@ import cv2
 import numpy as np
 
 from .court_candidates import court_candidates
-from .line_hypotheses import edge_segments, line_proposals, overlaps, unexplained_face
+from .line_hypotheses import line_proposals, overlaps
 from .outline import (GOOD_FILL, MAX_AREA_FRAC, MIN_AREA_FRAC, WORK_LONG_SIDE_PX, CardQuad, FrameContext,
                       angles_ok, same_place)
 from .rect_votes import rect_proposals
@@ -145,12 +145,9 @@ def _line_cards(found: list[CardQuad], gray: np.ndarray, ctx: FrameContext, thor
     strong = [q for q, wk in zip(found, weak) if not wk]
     weak_quads = [q for q, wk in zip(found, weak) if wk]
     out: list[CardQuad] = []
-    known = [q.corners_px for q in strong]
-    segs = edge_segments(ctx.grey_blur, unexplained_face(ctx.filled, ctx.scale, ctx.h_img_to_table, ctx.card_size_mm,
-                                                         known), ctx.card_size_mm)
     props = [CardQuad(order_clockwise(quad), 0.9, touches_border(quad, w, h, 1.0), 0.0, "line2" if two else "line")
              for quad, two in line_proposals(ctx.lab[:, :, 0], ctx.filled, ctx.scale, ctx.h_img_to_table,
-                                        ctx.card_size_mm, known, blur=ctx.grey_blur, segs_work=segs)]
+                                        ctx.card_size_mm, [q.corners_px for q in strong], blur=ctx.grey_blur)]
     if thorough:
         # then card-size boxes voted for by the edges anywhere on the table, which need not end
         # at a card's corner nor lie on the face mask (a pile no region fits, a pale table)
