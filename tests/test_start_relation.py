@@ -123,16 +123,16 @@ def test_numpy_network_matches_torch_with_the_start_relation():
 
 
 FLAG_OFF = "blocks-lang-unet.pt"  # a shipped model without the head (the card model now has it)
-FLAG_OFF_SHA256 = "c1541d466cd83a0e0f27baeee33fa2b9e7a6ab901d997bc9eee72e8fc78ff88e"
+FLAG_OFF_SHA256 = "8a78848fa8c2f5a1bd6a28b8b8dceb5f64fada3bc975ee79d70a7cdef4b9dbc7"
 # what that model predicts in one pass (no mirror averaging) on _blocks_examples() below. Pinned for
-# the weights shipped in session 5 by the code of that session; session 4 pinned the weights before
-# them by the code before start_relation existed (the same starts and ends but the first end, which
-# the new weights move)
+# the weights shipped in session 6 by the code of that session (the starts of the weights before
+# them, the first end one pitch to the right); session 4 pinned older weights by the code before
+# start_relation existed
 GOLDEN_START = [[0.79096, 0.911159], [-0.584956, -0.031866], [-0.759592, 0.342186], [-0.061239, 0.825473],
                 [0.000393, -0.808515], [0.203632, -0.953181]]
-GOLDEN_END = [[0.0, 0.5], [0.333333, -0.666667], [0.333333, -0.833333], [0.5, 0.0], [0.5, 0.5],
+GOLDEN_END = [[0.166667, 0.0], [0.333333, -0.666667], [0.333333, -0.833333], [0.5, 0.0], [0.5, 0.5],
               [-0.333333, -0.166667]]
-GOLDEN_START_LSE = [13.209307, 13.507622, 11.69583, 12.248154, 12.939472, 10.853822]  # logsumexp of the start logits
+GOLDEN_START_LSE = [13.979605, 15.452331, 13.240463, 12.734958, 14.439775, 11.515152]  # logsumexp of the start logits
 
 
 def _flag_off_model():
