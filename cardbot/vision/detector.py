@@ -149,9 +149,10 @@ def _overlapping(quads: list[CardQuad]) -> list[list[int]]:
 def _occluded(quads: list[CardQuad], on_top: list[list[int]], maybe: list[list[int]]) -> list[bool]:
     """A card is occluded when part of its outline is hidden, a card lies on it (on_top), or a
     card may lie on it (maybe: the order is not known). Of two overlapping cards whose order
-    the edges do not tell, both are flagged: a card under another must not look free to pick,
-    and calling the top one occluded only costs a refusal (on the development renders this was
-    right more often, and missed fewer cards lying under others, than flagging the emptier one)."""
+    the edges do not tell, both are flagged: a card under another must not look free, while the
+    top one flagged by mistake is only read at every visible corner (on the development renders
+    this was right more often, and missed fewer cards lying under others, than flagging the
+    emptier one only)."""
     return [q.fill < 0.93 or bool(above) or bool(unsure) for q, above, unsure in zip(quads, on_top, maybe)]
 
 
