@@ -320,7 +320,7 @@ def _guessed(q: CardQuad) -> bool:
     of touching cards) and then found on only half its sides or fewer.
     Such an outline is reported only when its index can be read; a real card that is not
     read almost always shows a cleaner outline too (at least one sharp side and its region)."""
-    return (q.kind in ("partial", "line2", "vote") or q.edge_support == 0.0
+    return (q.kind in ("partial", "line2", "vote", "net") or q.edge_support == 0.0
             or (q.kind == "line" and q.edge_support <= 0.5) or (q.kind == "grid" and q.edge_support <= 0.5))
 
 

@@ -24,6 +24,7 @@ import cv2
 import numpy as np
 
 from .court_candidates import court_candidates
+from .finder import finder_proposals
 from .line_hypotheses import line_proposals, overlaps
 from .outline import (GOOD_FILL, MAX_AREA_FRAC, MIN_AREA_FRAC, WORK_LONG_SIDE_PX, CardQuad, FrameContext,
                       angles_ok, same_place)
@@ -31,7 +32,7 @@ from .rect_votes import rect_proposals
 from .quad_fit import contour_areas, order_clockwise, poly_area, refine_quad, touches_border
 from .region_candidates import region_candidates
 from .segment import grey_blur_of, light_chroma, region_masks, unclipped_cast, white_cast
-from .snap import judge, snap_all
+from .snap import NET_SURE, judge, snap_all
 
 __all__ = ["CardQuad", "find_card_quads", "order_clockwise", "refine_quad"]
 
@@ -139,9 +140,14 @@ def _line_cards(found: list[CardQuad], gray: np.ndarray, ctx: FrameContext, thor
     (half its sides or fewer on edges) does not keep a proposal out; a proposal that refines
     onto three or more edges replaces it."""
     w, h = ctx.full_size
+    nets = []
+    if thorough:  # the cards the finder network marks (finder.py)
+        nets = [CardQuad(order_clockwise(quad), 0.9, touches_border(quad, w, h, 1.0), 0.0, "net", score)
+                for quad, score in finder_proposals(ctx.small_bgr, ctx.h_img_to_table, ctx.card_size_mm, ctx.scale)]
     # an outline on half its sides or fewer (rebuilt from a corner, a cell of a touching group,
-    # a picture frame, a region with faint edges) gives way to a proposal that refines onto more
-    weak = [q.edge_support <= 0.5 for q in found]
+    # a picture frame, a region with faint edges), or one the network places elsewhere, gives
+    # way to a proposal that refines onto more
+    weak = [q.edge_support <= 0.5 or _misplaced(q, nets) for q in found]
     strong = [q for q, wk in zip(found, weak) if not wk]
     weak_quads = [q for q, wk in zip(found, weak) if wk]
     out: list[CardQuad] = []
@@ -149,6 +155,7 @@ def _line_cards(found: list[CardQuad], gray: np.ndarray, ctx: FrameContext, thor
              for quad, two in line_proposals(ctx.lab[:, :, 0], ctx.filled, ctx.scale, ctx.h_img_to_table,
                                         ctx.card_size_mm, [q.corners_px for q in strong], blur=ctx.grey_blur)]
     if thorough:
+        props += [v for v in nets if not any(same_place(v, p) for p in props)]
         # then card-size boxes voted for by the edges anywhere on the table, which need not end
         # at a card's corner nor lie on the face mask (a pile no region fits, a pale table)
         votes = [CardQuad(order_clockwise(quad), 0.9, touches_border(quad, w, h, 1.0), 0.0, "vote")
@@ -158,14 +165,36 @@ def _line_cards(found: list[CardQuad], gray: np.ndarray, ctx: FrameContext, thor
         r = judge(q, *snap, ctx)
         if r is None or not angles_ok(r.corners_px):
             continue
-        taken = strong + out + ([] if r.edge_support >= 0.75 else weak_quads)
+        # a proposal on three or more edges, or one the network is sure of, beats a weak outline
+        firm = r.edge_support >= 0.75 or r.net_score >= NET_SURE
+        taken = strong + out + ([] if firm else weak_quads)
         if any(same_place(r, o) for o in taken) or overlaps(r.corners_px, [o.corners_px for o in taken], 0.3):
             continue
-        if r.edge_support >= 0.75:
+        if firm:
             weak_quads = [o for o in weak_quads if not (same_place(r, o) or overlaps(o.corners_px, [r.corners_px], 0.3))]
         # every side on an edge: nothing lies on it (the card on top of a pair)
-        out.append(CardQuad(r.corners_px, 0.95 if r.edge_support >= 1.0 else 0.85, r.cut, r.edge_support, q.kind))
+        out.append(CardQuad(r.corners_px, 0.95 if r.edge_support >= 1.0 else 0.85, r.cut, r.edge_support, q.kind,
+                            r.net_score))
     return strong + weak_quads + out
+
+
+MISPLACED_SHARE = 0.08  # of a card's short side: a sure network centre this far off an outline's centre ...
+
+
+def _misplaced(q: CardQuad, nets: list[CardQuad]) -> bool:
+    """Whether an outline not on all four edges (completed under a neighbour, a cell of a group)
+    is probably the wrong rectangle: a centre the network is sure of lies inside it, off its
+    centre, and none lies at its centre."""
+    if q.edge_support >= 1.0 or not nets:
+        return False
+    c = q.corners_px.mean(axis=0)
+    short = min(np.linalg.norm(q.corners_px[1] - q.corners_px[0]), np.linalg.norm(q.corners_px[2] - q.corners_px[1]))
+    d = np.array([np.linalg.norm(n.corners_px.mean(axis=0) - c) for n in nets])
+    sure = np.array([n.net_score >= NET_SURE for n in nets])
+    near = d < MISPLACED_SHARE * short
+    if near.any():
+        return False
+    return bool((sure & (d < 0.5 * short)).any())
 
 
 def _similar_sizes(quads: list[CardQuad]) -> list[CardQuad]:

@@ -30,7 +30,9 @@ class CardQuad:
     kind: str = "region"  # where it came from: "region", "grid" (cell of touching cards),
     # "partial" (extended under an occluder), "hole" (a court picture or a shadow-ringed card),
     # "line" (rebuilt along straight edges), "line2" (the same, on only two opposite sides),
-    # "vote" (a card-size box on edges anywhere on the table, rect_votes.py)
+    # "vote" (a card-size box on edges anywhere on the table, rect_votes.py), "net" (a card the
+    # finder network marked, finder.py)
+    net_score: float = 0.0  # for "net": the network's heat at the card's centre (0..1)
 
 
 @dataclass(frozen=True)

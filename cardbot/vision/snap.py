@@ -10,6 +10,10 @@ from .outline import GOOD_FILL, GRID_NEED, CardQuad, FrameContext
 from .quad_fit import order_clockwise, refine_quads, touches_border
 from .size_prior import inverse, table_sides_mm, to_image, to_table
 
+GUESS_KINDS = ("hole", "line", "line2", "vote", "net")  # rectangles laid out by size, not traced
+NET_SURE = 0.6  # a finder proposal this sure stands without edges (a white card on a white table)
+
+
 def snap_all(qs: list[CardQuad], gray: np.ndarray, ctx: FrameContext) -> list[tuple]:
     """(refined (4, 2), support, locked side indices) for every coarse quad, the edge profiles
     of all of them sampled together at each step (see refine_quads)."""
@@ -20,7 +24,7 @@ def snap_all(qs: list[CardQuad], gray: np.ndarray, ctx: FrameContext) -> list[tu
     quads = np.array([q.corners_px for q in qs], np.float64)  # (Q, 4, 2)
     skip = np.array([[q.cut and touches_border(np.array([q.corners_px[i], q.corners_px[(i + 1) % 4]]), w, h, 3.0 / scale)
                       for i in range(4)] for q in qs])  # (Q, 4)
-    guess = np.array([q.kind in ("hole", "line", "line2", "vote") for q in qs])
+    guess = np.array([q.kind in GUESS_KINDS for q in qs])
     # the region sits about 2 working px inside the true edge: search past that, then finely
     # a rectangle guessed from a hole or a line sits off by up to its shadow's width: search wider
     search = np.where(guess, 6.0, 3.0) / scale + 2.0
@@ -46,7 +50,7 @@ def judge(q: CardQuad, refined: np.ndarray, support: float, locked: tuple, ctx: 
     if ctx.h_img_to_table is not None and 0.25 < support < 1.0:
         refined = _complete_by_size(refined, locked, ctx)
     cut = q.cut or touches_border(refined, w, h, 1.0)
-    out = CardQuad(order_clockwise(refined), q.fill, cut, support, q.kind)
+    out = CardQuad(order_clockwise(refined), q.fill, cut, support, q.kind, q.net_score)
     if ctx.h_img_to_table is not None:
         a, b = table_sides_mm(out.corners_px, ctx.h_img_to_table)
         wmm, hmm = ctx.card_size_mm
@@ -56,7 +60,13 @@ def judge(q: CardQuad, refined: np.ndarray, support: float, locked: tuple, ctx: 
     # rectangle guessed from the card size must sit on at least two of them, a grid cell
     # (touching cards, whose shared sides can be faint) on one; a clean quad region needs
     # none (a white card on a white table shows hardly any edge)
-    guessed = q.kind in ("grid", "hole", "line", "line2", "vote")
+    guessed = q.kind == "grid" or q.kind in GUESS_KINDS
+    if q.kind == "net" and support < 0.5 and q.net_score >= NET_SURE:
+        # the network saw a card where the edges say little: keep its outline as it laid it
+        # out (a refinement onto no edges only drifts); it must still look like a card's
+        # margin and, being a guess, be read (detector._guessed)
+        out = CardQuad(order_clockwise(q.corners_px), q.fill, cut, support, q.kind, q.net_score)
+        return out if margin_is_grey(out.corners_px, ctx) else None
     need = GRID_NEED if q.kind == "grid" else (0.5 if guessed or q.kind == "partial" or q.fill < GOOD_FILL else 0.0)
     if q.kind == "vote":  # voted for by three sides' edges: three of them must hold after refinement
         need = 0.75
