@@ -46,15 +46,15 @@ def default_finder_path() -> Path:
 
 def finder_proposals(image_bgr: np.ndarray, h_img_to_table: np.ndarray | None, card_size_mm: tuple[float, float],
                      image_scale: float = 1.0, weights: Path | None = None,
-                     threshold: float = THRESHOLD) -> list[tuple[np.ndarray, float]]:
-    """(quad (4, 2) frame px, heat score) per card centre the network marks, best first; [] when
+                     threshold: float = THRESHOLD) -> list[tuple[np.ndarray, float]] | None:
+    """(quad (4, 2) frame px, heat score) per card centre the network marks, best first; None when
     no finder weights are installed. image_bgr may be the frame shrunk by image_scale (the
     localiser's working copy: area averaging twice is area averaging once)."""
     from .finder_maps import decode, quads_of
 
     path = Path(weights) if weights is not None else default_finder_path()
     if not path.exists():
-        return []
+        return None
     small, scale = shrink(image_bgr)
     scale *= image_scale  # input px per frame px
     maps = _net(str(path), inference.backend())(small)

@@ -9,7 +9,8 @@ another card), and the quad is then refined at full resolution by fitting lines 
 edge points sampled across each side (all quads of a frame in one batch, quad_fit.refine_quads).
 With a calibration, what the regions leave unexplained (white cards touching or lying slightly
 over one another, whose seams are too faint to cut the region) is searched once more for cards
-of the known size along straight edges (line_hypotheses.py).
+of the known size along straight edges (line_hypotheses.py) and where the finder network marks
+a card's centre (finder.py: it sees white cards on white tables and cards half under others).
 
 The stages live in their own modules: segment.py (face masks and regions),
 region_candidates.py and court_candidates.py (coarse outlines), snap.py (refinement and the
@@ -135,15 +136,18 @@ def find_card_quads(image_bgr: np.ndarray, h_img_to_table: np.ndarray | None = N
 
 def _line_cards(found: list[CardQuad], gray: np.ndarray, ctx: FrameContext, thorough: bool) -> list[CardQuad]:
     """found plus the cards the regions missed (merged with touching or overlapping
-    neighbours), proposed along straight edges with the known card size (and, if thorough,
-    voted for by edges anywhere: rect_votes.py) and refined like the others. A weak outline
-    (half its sides or fewer on edges) does not keep a proposal out; a proposal that refines
-    onto three or more edges replaces it."""
+    neighbours), proposed along straight edges with the known card size and by the finder
+    network (and, if thorough, voted for by edges anywhere: rect_votes.py), refined like the
+    others. A weak outline (half its sides or fewer on edges, or placed elsewhere by a sure
+    network centre) does not keep a proposal out; a proposal that refines onto three or more
+    edges, or that the network is sure of, replaces it."""
     w, h = ctx.full_size
-    nets = []
-    if thorough:  # the cards the finder network marks (finder.py)
-        nets = [CardQuad(order_clockwise(quad), 0.9, touches_border(quad, w, h, 1.0), 0.0, "net", score)
-                for quad, score in finder_proposals(ctx.small_bgr, ctx.h_img_to_table, ctx.card_size_mm, ctx.scale)]
+    # the cards the finder network marks (finder.py; None when its weights are not installed)
+    marked = finder_proposals(ctx.small_bgr, ctx.h_img_to_table, ctx.card_size_mm, ctx.scale)
+    nets = [CardQuad(order_clockwise(quad), 0.9, touches_border(quad, w, h, 1.0), 0.0, "net", score)
+            for quad, score in marked or []]
+    if marked is not None:  # an outline not on all four edges where the network sees no card is none
+        found = [q for q in found if not _unseen(q, nets)]
     # an outline on half its sides or fewer (rebuilt from a corner, a cell of a touching group,
     # a picture frame, a region with faint edges), or one the network places elsewhere, gives
     # way to a proposal that refines onto more
@@ -154,16 +158,16 @@ def _line_cards(found: list[CardQuad], gray: np.ndarray, ctx: FrameContext, thor
     props = [CardQuad(order_clockwise(quad), 0.9, touches_border(quad, w, h, 1.0), 0.0, "line2" if two else "line")
              for quad, two in line_proposals(ctx.lab[:, :, 0], ctx.filled, ctx.scale, ctx.h_img_to_table,
                                         ctx.card_size_mm, [q.corners_px for q in strong], blur=ctx.grey_blur)]
+    props += [v for v in nets if not any(same_place(v, p) for p in props)]
     if thorough:
-        props += [v for v in nets if not any(same_place(v, p) for p in props)]
-        # then card-size boxes voted for by the edges anywhere on the table, which need not end
+        # card-size boxes voted for by the edges anywhere on the table, which need not end
         # at a card's corner nor lie on the face mask (a pile no region fits, a pale table)
         votes = [CardQuad(order_clockwise(quad), 0.9, touches_border(quad, w, h, 1.0), 0.0, "vote")
                  for quad in rect_proposals(ctx, [q.corners_px for q in found])]
         props += [v for v in votes if not any(same_place(v, p) for p in props)]
     for q, snap in zip(props, snap_all(props, gray, ctx)):
         r = judge(q, *snap, ctx)
-        if r is None or not angles_ok(r.corners_px):
+        if r is None or not angles_ok(r.corners_px) or (marked is not None and _unseen(r, nets)):
             continue
         # a proposal on three or more edges, or one the network is sure of, beats a weak outline
         firm = r.edge_support >= 0.75 or r.net_score >= NET_SURE
@@ -179,6 +183,22 @@ def _line_cards(found: list[CardQuad], gray: np.ndarray, ctx: FrameContext, thor
 
 
 MISPLACED_SHARE = 0.08  # of a card's short side: a sure network centre this far off an outline's centre ...
+UNSEEN_SHARE = 0.2  # ... and the nearest network centre this far off: no card there (development
+# renders: 99 % of the correct outlines lie within 0.11 short sides of a network centre)
+
+
+def _centre_and_short(q: CardQuad) -> tuple[np.ndarray, float]:
+    c = q.corners_px
+    return c.mean(axis=0), float(min(np.linalg.norm(c[1] - c[0]), np.linalg.norm(c[2] - c[1])))
+
+
+def _unseen(q: CardQuad, nets: list[CardQuad]) -> bool:
+    """Whether an outline not on all four edges has no network centre anywhere near its own (the
+    patterns of a cloth, a patch of table between cards, a rectangle on the wrong edges)."""
+    if q.edge_support >= 1.0 or q.kind == "net":
+        return False
+    c, short = _centre_and_short(q)
+    return not any(np.linalg.norm(n.corners_px.mean(axis=0) - c) < UNSEEN_SHARE * short for n in nets)
 
 
 def _misplaced(q: CardQuad, nets: list[CardQuad]) -> bool:
@@ -187,8 +207,7 @@ def _misplaced(q: CardQuad, nets: list[CardQuad]) -> bool:
     centre, and none lies at its centre."""
     if q.edge_support >= 1.0 or not nets:
         return False
-    c = q.corners_px.mean(axis=0)
-    short = min(np.linalg.norm(q.corners_px[1] - q.corners_px[0]), np.linalg.norm(q.corners_px[2] - q.corners_px[1]))
+    c, short = _centre_and_short(q)
     d = np.array([np.linalg.norm(n.corners_px.mean(axis=0) - c) for n in nets])
     sure = np.array([n.net_score >= NET_SURE for n in nets])
     near = d < MISPLACED_SHARE * short
