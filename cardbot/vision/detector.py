@@ -21,6 +21,7 @@ from ..errors import BadInput, CardbotError
 from .errors import check_bgr_image
 from .identify import CORNERS, Identifier, corner_crops, load_identifier, pool_reading
 from .localise import CardQuad, find_card_quads
+from .snap import NET_SURE
 from .quad_fit import points_in_polygon
 
 CARD_SIZE_MM = (63.0, 88.0)
@@ -319,8 +320,12 @@ def _guessed(q: CardQuad) -> bool:
     side on an image edge (cut by the frame or not), or guessed by size (along straight edges, or as a cell of a block
     of touching cards) and then found on only half its sides or fewer.
     Such an outline is reported only when its index can be read; a real card that is not
-    read almost always shows a cleaner outline too (at least one sharp side and its region)."""
-    return (q.kind in ("partial", "line2", "vote", "net") or q.edge_support == 0.0
+    read almost always shows a cleaner outline too (at least one sharp side and its region).
+    A card the finder network is sure of and that lies on three or more edges is no guess,
+    read or not."""
+    if q.kind == "net":
+        return q.edge_support < 0.75 or q.net_score < NET_SURE
+    return (q.kind in ("partial", "line2", "vote") or q.edge_support == 0.0
             or (q.kind == "line" and q.edge_support <= 0.5) or (q.kind == "grid" and q.edge_support <= 0.5))
 
 

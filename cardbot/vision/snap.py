@@ -12,6 +12,7 @@ from .size_prior import inverse, table_sides_mm, to_image, to_table
 
 GUESS_KINDS = ("hole", "line", "line2", "vote", "net")  # rectangles laid out by size, not traced
 NET_SURE = 0.6  # a finder proposal this sure stands without edges (a white card on a white table)
+NET_DRIFT = 0.1  # a finder proposal's refinement may move its centre by this share of its short side
 
 
 def snap_all(qs: list[CardQuad], gray: np.ndarray, ctx: FrameContext) -> list[tuple]:
@@ -49,6 +50,8 @@ def judge(q: CardQuad, refined: np.ndarray, support: float, locked: tuple, ctx: 
     w, h = ctx.full_size
     if ctx.h_img_to_table is not None and 0.25 < support < 1.0:
         refined = _complete_by_size(refined, locked, ctx)
+    if q.kind == "net" and _drift(q.corners_px, refined) > NET_DRIFT:
+        support = 0.0  # the refinement left the network's centre for a neighbour's edges: undo it
     cut = q.cut or touches_border(refined, w, h, 1.0)
     out = CardQuad(order_clockwise(refined), q.fill, cut, support, q.kind, q.net_score)
     if ctx.h_img_to_table is not None:
@@ -79,6 +82,12 @@ def judge(q: CardQuad, refined: np.ndarray, support: float, locked: tuple, ctx: 
     if not _margin_is_card(out.corners_px, ctx, support, need_contrast=guessed or q.fill < GOOD_FILL):
         return None
     return out
+
+
+def _drift(before: np.ndarray, after: np.ndarray) -> float:
+    """How far an outline's centre moved, in short sides of the outline before."""
+    short = min(np.linalg.norm(before[1] - before[0]), np.linalg.norm(before[2] - before[1]))
+    return float(np.linalg.norm(np.mean(after, axis=0) - np.mean(before, axis=0)) / max(short, 1e-9))
 
 
 def _complete_by_size(quad: np.ndarray, locked: tuple, ctx: FrameContext) -> np.ndarray:
