@@ -203,10 +203,10 @@ def _unseen(q: CardQuad, nets: list[CardQuad]) -> bool:
 
 
 def _misplaced(q: CardQuad, nets: list[CardQuad]) -> bool:
-    """Whether an outline not on all four edges (completed under a neighbour, a cell of a group)
-    is probably the wrong rectangle: a centre the network is sure of lies inside it, off its
-    centre, and none lies at its centre."""
-    if q.edge_support >= 1.0 or not nets:
+    """Whether an outline is probably the wrong rectangle (completed under a neighbour, a cell of
+    a group, four sides on other cards' edges): a centre the network is sure of lies inside it,
+    off its centre, and none lies at its centre."""
+    if not nets:
         return False
     c, short = _centre_and_short(q)
     d = np.array([np.linalg.norm(n.corners_px.mean(axis=0) - c) for n in nets])
