@@ -146,12 +146,11 @@ def _line_cards(found: list[CardQuad], gray: np.ndarray, ctx: FrameContext, thor
     marked = finder_proposals(ctx.small_bgr, ctx.h_img_to_table, ctx.card_size_mm, ctx.scale)
     nets = [CardQuad(order_clockwise(quad), 0.9, touches_border(quad, w, h, 1.0), 0.0, "net", score)
             for quad, score in marked or []]
-    if marked is not None:  # an outline not on all four edges where the network sees no card is none
-        found = [q for q in found if not _unseen(q, nets)]
     # an outline on half its sides or fewer (rebuilt from a corner, a cell of a touching group,
-    # a picture frame, a region with faint edges), or one the network places elsewhere, gives
-    # way to a proposal that refines onto more
-    weak = [q.edge_support <= 0.5 or _misplaced(q, nets) for q in found]
+    # a picture frame, a region with faint edges), or one the network places elsewhere or does
+    # not see at all, gives way to a proposal that refines onto more
+    weak = [q.edge_support <= 0.5 or _misplaced(q, nets) or (marked is not None and _unseen(q, nets))
+            for q in found]
     strong = [q for q, wk in zip(found, weak) if not wk]
     weak_quads = [q for q, wk in zip(found, weak) if wk]
     out: list[CardQuad] = []
@@ -168,7 +167,7 @@ def _line_cards(found: list[CardQuad], gray: np.ndarray, ctx: FrameContext, thor
         props += [v for v in votes if not any(same_place(v, p) for p in props)]
     for q, snap in zip(props, snap_all(props, gray, ctx)):
         r = judge(q, *snap, ctx)
-        if r is None or not angles_ok(r.corners_px) or (marked is not None and _unseen(r, nets)):
+        if r is None or not angles_ok(r.corners_px):
             continue
         # a proposal on three or more edges, or one the network is sure of, beats a weak outline
         firm = r.edge_support >= 0.75 or r.net_score >= NET_SURE
@@ -180,7 +179,12 @@ def _line_cards(found: list[CardQuad], gray: np.ndarray, ctx: FrameContext, thor
         # every side on an edge: nothing lies on it (the card on top of a pair)
         out.append(CardQuad(r.corners_px, 0.95 if r.edge_support >= 1.0 else 0.85, r.cut, r.edge_support, q.kind,
                             r.net_score))
-    return strong + weak_quads + out
+    cards = strong + weak_quads + out
+    # an outline not on all four edges where the network sees no card is none, on a frame where
+    # the network marks the cards the edges show clearly (not, say, a deck unlike its renders)
+    if marked is not None and _network_agrees(cards, nets):
+        cards = [q for q in cards if not _unseen(q, nets)]
+    return cards
 
 
 MISPLACED_SHARE = 0.08  # of a card's short side: a sure network centre this far off an outline's centre ...
@@ -193,10 +197,18 @@ def _centre_and_short(q: CardQuad) -> tuple[np.ndarray, float]:
     return c.mean(axis=0), float(min(np.linalg.norm(c[1] - c[0]), np.linalg.norm(c[2] - c[1])))
 
 
-def _unseen(q: CardQuad, nets: list[CardQuad]) -> bool:
-    """Whether an outline not on all four edges has no network centre anywhere near its own (the
-    patterns of a cloth, a patch of table between cards, a rectangle on the wrong edges)."""
-    if q.edge_support >= 1.0 or q.kind == "net":
+def _network_agrees(found: list[CardQuad], nets: list[CardQuad]) -> bool:
+    """Whether the network marks at least half of the outlines on all four edges (true when
+    there are none: on a white table the edges show nothing clearly)."""
+    clear = [q for q in found if q.edge_support >= 1.0 and q.kind != "net"]
+    return not clear or 2 * sum(not _unseen(q, nets, strict=True) for q in clear) >= len(clear)
+
+
+def _unseen(q: CardQuad, nets: list[CardQuad], strict: bool = False) -> bool:
+    """Whether an outline not on all four edges (strict: any outline) has no network centre
+    anywhere near its own (the patterns of a cloth, a patch of table between cards, a rectangle
+    on the wrong edges)."""
+    if (q.edge_support >= 1.0 and not strict) or q.kind == "net":
         return False
     c, short = _centre_and_short(q)
     return not any(np.linalg.norm(n.corners_px.mean(axis=0) - c) < UNSEEN_SHARE * short for n in nets)
