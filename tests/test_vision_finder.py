@@ -147,3 +147,21 @@ def test_numpy_inference_matches_torch():
     got = NpFinderNet({"state_dict": {k: v.numpy() for k, v in net.state_dict().items()}})(img)
     assert got.shape == want.shape
     assert np.abs(got - want).max() < 1e-4
+
+
+def test_folded_batchnorm_gives_the_same_maps():
+    from cardbot.vision.finder_net import FinderConfig, FinderNet, fused_for_inference
+
+    torch.manual_seed(1)
+    net = FinderNet(FinderConfig(width=8))
+    with torch.no_grad():
+        for m in net.modules():
+            if isinstance(m, torch.nn.BatchNorm2d):
+                m.running_mean.uniform_(-0.2, 0.2)
+                m.running_var.uniform_(0.5, 2.0)
+    net.eval()
+    fused = fused_for_inference(net)
+    assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in fused.modules())
+    x = torch.rand(1, 3, 45, 61)
+    with torch.no_grad():
+        assert torch.allclose(net(x), fused(x), atol=1e-4)

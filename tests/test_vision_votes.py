@@ -92,12 +92,14 @@ def test_no_boxes_on_a_coloured_cloth_whose_stripes_line_up_like_cards():
     assert rect_proposals(_context(grey), []) != []
 
 
-def test_thorough_search_finds_more_cards_on_a_pale_patterned_table():
+def test_thorough_search_finds_more_cards_on_a_pale_patterned_table(monkeypatch):
     """A development scene (seed 900085: a grid of white cards on a pale table printed with a
-    lattice of lines, where three cards are no region of the face mask): the thorough search
-    finds cards the default misses, and every card it adds is a real one."""
+    lattice of lines, where three cards are no region of the face mask): without the finder
+    network (no weights installed), the thorough search finds cards the default misses, and
+    every card it adds is a real one; with the network, the default finds them all."""
     from cardbot.sim.tabletop import random_camera, random_scene, render
     from cardbot.vision.detector import detect
+    from cardbot.vision.finder import default_finder_path
 
     seed = 900085
     cam = random_camera(seed)
@@ -109,8 +111,12 @@ def test_thorough_search_finds_more_cards_on_a_pale_patterned_table():
         return {int(np.argmin(np.linalg.norm(truth - d.center_px, axis=1))) for d in dets
                 if np.min(np.linalg.norm(truth - d.center_px, axis=1)) < 15.0}
 
+    with_network = detect(shot.image_bgr, h)
+    monkeypatch.setattr("cardbot.vision.localise.finder_proposals", lambda *a, **k: None)
     fast = detect(shot.image_bgr, h)
     thorough = detect(shot.image_bgr, h, thorough=True)
     assert len(matched(thorough)) >= len(matched(fast)) + 2
     extra = len(thorough) - len(fast)
     assert len(matched(thorough)) - len(matched(fast)) == extra  # each added detection is a true card
+    if default_finder_path().exists():
+        assert len(matched(with_network)) == len(with_network) == len(truth)

@@ -76,6 +76,23 @@ def to_input(small_bgr: np.ndarray) -> torch.Tensor:
     return torch.from_numpy(np.ascontiguousarray(small_bgr.transpose(2, 0, 1))).float().div_(255.0)[None]
 
 
+def fused_for_inference(net: FinderNet) -> FinderNet:
+    """A copy of an eval-mode FinderNet with each BatchNorm folded into its conv (same outputs)."""
+    import copy
+
+    from .index_net import fold_batchnorms
+
+    fused = copy.deepcopy(net).eval()
+    for module in list(fused.modules()):
+        if isinstance(module, nn.Sequential):
+            layers = fold_batchnorms(list(module))
+            for k in list(module._modules):
+                del module._modules[k]
+            for k, layer in enumerate(layers):
+                module.add_module(str(k), layer)
+    return fused
+
+
 def load_finder(path: str | Path) -> FinderNet:
     """The finder network saved by train_finder.py (weights_only)."""
     ck = torch.load(str(path), map_location="cpu", weights_only=True)

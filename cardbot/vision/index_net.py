@@ -59,7 +59,12 @@ def fused_for_inference(model: IndexNet) -> nn.Module:
     import copy
 
     fused = copy.deepcopy(model).eval()
-    layers = list(fused.features)
+    fused.features = nn.Sequential(*fold_batchnorms(list(fused.features)))
+    return fused.eval()
+
+
+def fold_batchnorms(layers: list[nn.Module]) -> list[nn.Module]:
+    """The layers with each eval-mode BatchNorm that follows a conv folded into that conv."""
     out: list[nn.Module] = []
     for layer in layers:
         if isinstance(layer, nn.BatchNorm2d) and out and isinstance(out[-1], nn.Conv2d):
@@ -74,8 +79,7 @@ def fused_for_inference(model: IndexNet) -> nn.Module:
             out[-1] = new
             continue
         out.append(layer)
-    fused.features = nn.Sequential(*out)
-    return fused.eval()
+    return out
 
 
 def normalise_crops(crops_bgr: torch.Tensor) -> torch.Tensor:

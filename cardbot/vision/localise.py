@@ -157,8 +157,10 @@ def _line_cards(found: list[CardQuad], gray: np.ndarray, ctx: FrameContext, thor
     lines = [CardQuad(order_clockwise(quad), 0.9, touches_border(quad, w, h, 1.0), 0.0, "line2" if two else "line")
              for quad, two in line_proposals(ctx.lab[:, :, 0], ctx.filled, ctx.scale, ctx.h_img_to_table,
                                         ctx.card_size_mm, [q.corners_px for q in strong], blur=ctx.grey_blur)]
-    # the network's cards first: a line proposal at the same place adds nothing to its refinement
-    props = nets + [v for v in lines if not any(same_place(v, p) for p in nets)]
+    # the network's cards first (those an outline already explains need no refinement): a line
+    # proposal at the same place adds nothing to their refinement
+    props = [v for v in nets if not any(same_place(v, q) for q in strong)]
+    props += [v for v in lines if not any(same_place(v, p) for p in nets)]
     if thorough:
         # card-size boxes voted for by the edges anywhere on the table, which need not end
         # at a card's corner nor lie on the face mask (a pile no region fits, a pale table)
