@@ -53,7 +53,7 @@ class AssistantConfig:
     align_place: bool = True  # snap the model's place to the cards' layout when it is close (interpret.align_place)
     card_size_mm: tuple[float, float] = (63.0, 88.0)
     min_confidence: float = 0.6  # the detector's: below it a card reads as unknown
-    thorough_search: bool = True  # the detector's thorough search (one frame per instruction: worth its time)
+    thorough_search: bool = False  # the detector's thorough search (Settings.thorough_for: with the finder network it finds no more)
 
     @classmethod
     def from_settings(cls, settings) -> "AssistantConfig":

@@ -45,8 +45,14 @@ class Settings:
         return dataclasses.replace(self, **given, sources=sources)
 
     def thorough_for(self, single_frame: bool) -> bool:
-        """Whether the detector searches thoroughly (thorough_search, with auto decided by the use)."""
-        return self.thorough_search == "on" or (self.thorough_search == "auto" and single_frame)
+        """Whether the detector searches thoroughly (thorough_search). auto: for single frames, and
+        only when the finder network is not installed (with it, the thorough search finds no more
+        cards: benchmarks/results/detect.md)."""
+        if self.thorough_search == "auto":
+            from .vision.finder import default_finder_path
+
+            return single_frame and not default_finder_path().exists()
+        return self.thorough_search == "on"
 
     def items(self) -> list[tuple[str, Any, str]]:
         return [(n, getattr(self, n), self.sources.get(n, "default")) for n in sorted(_names())]

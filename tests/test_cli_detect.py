@@ -110,7 +110,10 @@ def test_bad_overlay_path(tmp_path):
 
 
 def test_thorough_search_is_on_for_one_frame_and_off_when_watching(tmp_path, sim_frame, monkeypatch):
+    """(auto without the finder network: with it, the thorough search is off; test_config.py)"""
     import cardbot.vision.detector as detector
+
+    monkeypatch.setattr("cardbot.vision.finder.default_finder_path", lambda: tmp_path / "no-finder.pt")
 
     real, asked = detector.detect, []
 

@@ -52,10 +52,16 @@ def test_unknown_flag_is_refused():
         Settings().with_flags(colour="red")
 
 
-def test_thorough_search_is_on_off_or_auto_by_use(tmp_path):
+def test_thorough_search_is_on_off_or_auto_by_use(tmp_path, monkeypatch):
+    from cardbot.vision.finder import default_finder_path
+
     auto = load_settings(environ={"CARDBOT_HOME": str(tmp_path)})
     assert auto.thorough_search == "auto"
-    assert auto.thorough_for(single_frame=True) and not auto.thorough_for(single_frame=False)
+    assert not auto.thorough_for(single_frame=False)
+    # with the finder network installed, single frames need no thorough search either
+    assert auto.thorough_for(single_frame=True) == (not default_finder_path().exists())
+    monkeypatch.setattr("cardbot.vision.finder.default_finder_path", lambda: tmp_path / "none.pt")
+    assert auto.thorough_for(single_frame=True)
     on = load_settings(environ={"CARDBOT_HOME": str(tmp_path), "CARDBOT_THOROUGH_SEARCH": "on"})
     assert on.thorough_for(single_frame=False)
     off = auto.with_flags(thorough_search="off")
