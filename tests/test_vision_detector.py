@@ -186,3 +186,18 @@ def test_a_tinted_white_card_is_a_card_and_a_coloured_note_is_not():
     assert segment.white_cast(lab) < 20 < segment.unclipped_cast(lab)
     found = sorted(round(d.center_px[0]) for d in detect(img, np.diag([0.5, 0.5, 1.0])))  # 2 px per mm
     assert len(found) == 2 and abs(found[0] - 200) <= 2 and abs(found[1] - 450) <= 2
+
+
+def test_nudged_outlines_shift_and_turn_about_the_card():
+    from cardbot.vision.detector import NUDGE_DEG, NUDGE_SHARE, _nudged
+
+    q = np.array([[100.0, 50.0], [160.0, 50.0], [160.0, 134.0], [100.0, 134.0]])
+    out = _nudged(q)
+    assert len(out) == 27 and np.allclose(out[0], q)
+    shifts = {tuple(np.round(v.mean(axis=0) - q.mean(axis=0), 6)) for v in out}
+    step = NUDGE_SHARE * 60.0
+    assert shifts == {(i * step, j * step) for i in (0, -1, 1) for j in (0, -1, 1)}
+    angles = {round(np.degrees(np.arctan2(*(v[1] - v[0])[::-1])), 6) for v in out}
+    assert angles == {0.0, -NUDGE_DEG, NUDGE_DEG}
+    for v in out:  # a turn and a shift: the card keeps its size
+        assert np.allclose(np.linalg.norm(v[1] - v[0]), 60.0) and np.allclose(np.linalg.norm(v[3] - v[0]), 84.0)

@@ -51,3 +51,25 @@ def test_overlapping_cards_are_marked_at_their_centres():
     img, truth, h = _frame(900043, "overlap")
     near = _nearest(finder_proposals(img, h, (63.0, 88.0)), truth)
     assert np.median(near) < 4.0 and max(near) < 10.0
+
+
+def test_detector_finds_and_reads_white_cards_on_a_white_table():
+    """Dev scene 900028: before the network the detector found 1 of its 5 cards."""
+    from cardbot.vision.detector import detect
+
+    img, truth, h = _frame(900028, "scatter")
+    dets = detect(img, h)
+    assert sorted(d.card for d in dets) == sorted(t.code for t in truth)
+    for d in dets:
+        t = next(t for t in truth if t.code == d.card)
+        assert np.hypot(*(np.asarray(d.center_px) - t.center_px)) < 10.0
+        assert "occluded" not in d.flags  # scattered: nothing lies on any of them
+
+
+def test_without_the_network_the_detector_still_works(monkeypatch):
+    from cardbot.vision.detector import detect
+
+    img, truth, h = _frame(900043, "overlap")
+    monkeypatch.setattr("cardbot.vision.localise.finder_proposals", lambda *a, **k: None)
+    dets = detect(img, h)
+    assert len(dets) >= len(truth) - 3

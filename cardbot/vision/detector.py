@@ -296,6 +296,14 @@ def detect(image_bgr: np.ndarray, image_to_table=None, *,
             if r.index_seen > readings[i].index_seen and r.confidence > readings[i].confidence:
                 readings[i] = r
                 uprights[i] = upright_corners_turned(turned[i])
+    # a card the network is sure of, outlined on few edges, may sit a few px off: where it read
+    # nothing, read it again from outlines shifted and turned a little; the surest reading wins
+    for i in [i for i, (q, r) in enumerate(zip(quads, readings)) if r.card == UNKNOWN and q.kind == "net"]:
+        got = _read(ident, [corner_crops(image, v, card_size_mm, which[i]) for v in _nudged(uprights[i])],
+                    min_confidence)
+        best = max(got, key=lambda r: r.confidence)
+        if best.card != UNKNOWN:
+            readings[i] = best
     dets = []
     for q, corners, reading, occ in zip(quads, uprights, readings, occluded):
         if reading.card == UNKNOWN and _guessed(q):
@@ -321,12 +329,33 @@ def _guessed(q: CardQuad) -> bool:
     of touching cards) and then found on only half its sides or fewer.
     Such an outline is reported only when its index can be read; a real card that is not
     read almost always shows a cleaner outline too (at least one sharp side and its region).
-    A card the finder network is sure of and that lies on three or more edges is no guess,
-    read or not."""
+    A card the finder network is sure of is no guess, read or not (where the edges say little,
+    its outline is the network's: snap.judge)."""
     if q.kind == "net":
-        return q.edge_support < 0.75 or q.net_score < NET_SURE
+        return q.net_score < NET_SURE
     return (q.kind in ("partial", "line2", "vote") or q.edge_support == 0.0
             or (q.kind == "line" and q.edge_support <= 0.5) or (q.kind == "grid" and q.edge_support <= 0.5))
+
+
+NUDGE_SHARE = 0.05  # of the short side: how far _nudged shifts an outline along each card axis
+NUDGE_DEG = 2.0  # and how far it turns it
+
+
+def _nudged(corners: np.ndarray) -> list[np.ndarray]:
+    """The outline (4, 2) shifted by 0 and +-NUDGE_SHARE short sides along each of its axes and
+    turned by 0 and +-NUDGE_DEG about its centre (27 outlines, the unchanged one among them)."""
+    q = np.asarray(corners, np.float64)
+    c = q.mean(axis=0)
+    u, v = q[1] - q[0], q[3] - q[0]  # along the top side, down the left side
+    step = NUDGE_SHARE * min(np.linalg.norm(u), np.linalg.norm(v))
+    u, v = u / max(np.linalg.norm(u), 1e-9), v / max(np.linalg.norm(v), 1e-9)
+    out = []
+    for deg in (0.0, -NUDGE_DEG, NUDGE_DEG):
+        a = np.radians(deg)
+        rot = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+        turned = (q - c) @ rot.T + c
+        out.extend(turned + step * (i * u + j * v) for i in (0, -1, 1) for j in (0, -1, 1))
+    return out
 
 
 def upright_corners_turned(corners: np.ndarray) -> np.ndarray:

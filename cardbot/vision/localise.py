@@ -159,7 +159,7 @@ def _line_cards(found: list[CardQuad], gray: np.ndarray, ctx: FrameContext, thor
                                         ctx.card_size_mm, [q.corners_px for q in strong], blur=ctx.grey_blur)]
     # the network's cards first (those an outline already explains need no refinement): a line
     # proposal at the same place adds nothing to their refinement
-    props = [v for v in nets if not any(same_place(v, q) for q in strong)]
+    props = [v for v in nets if not any(_explains(q, v) for q in strong)]
     props += [v for v in lines if not any(same_place(v, p) for p in nets)]
     if thorough:
         # card-size boxes voted for by the edges anywhere on the table, which need not end
@@ -178,9 +178,11 @@ def _line_cards(found: list[CardQuad], gray: np.ndarray, ctx: FrameContext, thor
             continue
         if firm:
             weak_quads = [o for o in weak_quads if not (same_place(r, o) or overlaps(o.corners_px, [r.corners_px], 0.3))]
-        # every side on an edge: nothing lies on it (the card on top of a pair)
-        out.append(CardQuad(r.corners_px, 0.95 if r.edge_support >= 1.0 else 0.85, r.cut, r.edge_support, q.kind,
-                            r.net_score))
+        # every side on an edge: nothing lies on it (the card on top of a pair); nor on a card
+        # of the network's that no other card it marks overlaps (a white card alone on a white
+        # table shows no edges, but nothing covers it)
+        whole = r.edge_support >= 1.0 or (q.kind == "net" and _alone(q, r, nets))
+        out.append(CardQuad(r.corners_px, 0.95 if whole else 0.85, r.cut, r.edge_support, q.kind, r.net_score))
     cards = strong + weak_quads + out
     # an outline not on all four edges where the network sees no card is none, on a frame where
     # the network marks the cards the edges show clearly (not, say, a deck unlike its renders)
@@ -197,6 +199,22 @@ UNSEEN_SHARE = 0.2  # ... and the nearest network centre this far off: no card t
 def _centre_and_short(q: CardQuad) -> tuple[np.ndarray, float]:
     c = q.corners_px
     return c.mean(axis=0), float(min(np.linalg.norm(c[1] - c[0]), np.linalg.norm(c[2] - c[1])))
+
+
+def _explains(q: CardQuad, net: CardQuad) -> bool:
+    """Whether outline q lies at the network's card (their centres within MISPLACED_SHARE)."""
+    c, short = _centre_and_short(q)
+    return bool(np.linalg.norm(net.corners_px.mean(axis=0) - c) < MISPLACED_SHARE * short)
+
+
+def _alone(net: CardQuad, r: CardQuad, nets: list[CardQuad]) -> bool:
+    """Whether no other card the network marks (sure or not) overlaps r, the refined outline of
+    its card `net`, or has its centre within 3/4 of r's long side (a card mostly under r)."""
+    others = [n.corners_px for n in nets if n is not net]
+    c = r.corners_px.mean(axis=0)
+    long = max(np.linalg.norm(r.corners_px[1] - r.corners_px[0]), np.linalg.norm(r.corners_px[2] - r.corners_px[1]))
+    return not (overlaps(r.corners_px, others, 0.02) or any(np.linalg.norm(o.mean(axis=0) - c) < 0.75 * long
+                                                             for o in others))
 
 
 def _network_agrees(found: list[CardQuad], nets: list[CardQuad]) -> bool:
