@@ -154,8 +154,12 @@ def _line_cards(found: list[CardQuad], gray: np.ndarray, ctx: FrameContext, thor
     strong = [q for q, wk in zip(found, weak) if not wk]
     weak_quads = [q for q, wk in zip(found, weak) if wk]
     out: list[CardQuad] = []
-    lines = [CardQuad(order_clockwise(quad), 0.9, touches_border(quad, w, h, 1.0), 0.0, "line2" if two else "line")
-             for quad, two in line_proposals(ctx.lab[:, :, 0], ctx.filled, ctx.scale, ctx.h_img_to_table,
+    # the straight-edge proposals only without the network: with it, none of them was kept on
+    # the 200 development scenes (the network's cards take their places first), and they cost
+    # about a fifth of the frame's time
+    lines = [] if marked is not None else [
+        CardQuad(order_clockwise(quad), 0.9, touches_border(quad, w, h, 1.0), 0.0, "line2" if two else "line")
+        for quad, two in line_proposals(ctx.lab[:, :, 0], ctx.filled, ctx.scale, ctx.h_img_to_table,
                                         ctx.card_size_mm, [q.corners_px for q in strong], blur=ctx.grey_blur)]
     # the network's cards first (those an outline already explains need no refinement): a line
     # proposal at the same place adds nothing to their refinement
