@@ -29,8 +29,8 @@ class Settings:
     frame_height_px: int = 720
     min_confidence: float = 0.6  # below this a card is reported as unknown
     thorough_search: str = "auto"  # on | off | auto: the detector also looks for cards on straight edges all
-    #                                over the table (piles, pale tables): more cards found, more time per frame;
-    #                                auto: on for single frames (say, the REPL, detect), off for detect --watch
+    #                                over the table (more time per frame); auto: on for single frames (say,
+    #                                the REPL, detect) when the finder network is not installed (thorough_for)
     verbose: bool = False
     # where each value came from: "default", a file path, "env CARDBOT_X" or "flag"
     sources: Mapping[str, str] = field(default_factory=dict, compare=False, repr=False)

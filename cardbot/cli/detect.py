@@ -37,8 +37,8 @@ def register(app: typer.Typer) -> None:
         overlay: Annotated[Optional[Path], typer.Option("--overlay", help="Write the frame with outlines and labels to this PNG/JPEG.")] = None,
         watch: Annotated[bool, typer.Option("--watch", help="Keep detecting from a live source until Ctrl-C.")] = False,
         thorough: Annotated[Optional[bool], typer.Option(
-            "--thorough/--no-thorough", help="Also search the whole table for cards on straight edges (piles, "
-            "pale tables; slower). Default: on for one frame, off with --watch (setting thorough_search).")] = None,
+            "--thorough/--no-thorough", help="Also search the whole table for cards on straight edges (slower). "
+            "Default (setting thorough_search): on for one frame when the finder network is not installed.")] = None,
     ) -> None:
         """Find and identify every card the camera sees."""
         from ..camera import EndOfStream, open_source
