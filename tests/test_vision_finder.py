@@ -127,20 +127,27 @@ def test_cli_errors(tmp_path):
     assert r.exit_code != 0 and "--worker" in r.output
 
 
-def test_numpy_inference_matches_torch():
+def _small_net(seed: int):
+    """An eval-mode FinderNet (width 8) with BatchNorm statistics that are not the identity, so
+    that folding them is tested."""
     from cardbot.vision.finder_net import FinderConfig, FinderNet
-    from cardbot.vision.np_finder_net import NpFinderNet
 
-    torch.manual_seed(3)
+    torch.manual_seed(seed)
     net = FinderNet(FinderConfig(width=8))
-    with torch.no_grad():  # BatchNorm statistics that are not the identity, so the folding is tested
+    with torch.no_grad():
         for m in net.modules():
             if isinstance(m, torch.nn.BatchNorm2d):
                 m.running_mean.uniform_(-0.2, 0.2)
                 m.running_var.uniform_(0.5, 2.0)
                 m.weight.uniform_(0.5, 1.5)
                 m.bias.uniform_(-0.2, 0.2)
-    net.eval()
+    return net.eval()
+
+
+def test_numpy_inference_matches_torch():
+    from cardbot.vision.np_finder_net import NpFinderNet
+
+    net = _small_net(3)
     img = np.random.default_rng(0).integers(0, 256, (37, 70, 3), dtype=np.uint8)  # odd sizes: strides round up
     with torch.no_grad():
         want = net(torch.from_numpy(img.transpose(2, 0, 1).copy()).float()[None] / 255.0)[0].numpy()
@@ -150,16 +157,9 @@ def test_numpy_inference_matches_torch():
 
 
 def test_folded_batchnorm_gives_the_same_maps():
-    from cardbot.vision.finder_net import FinderConfig, FinderNet, fused_for_inference
+    from cardbot.vision.finder_net import fused_for_inference
 
-    torch.manual_seed(1)
-    net = FinderNet(FinderConfig(width=8))
-    with torch.no_grad():
-        for m in net.modules():
-            if isinstance(m, torch.nn.BatchNorm2d):
-                m.running_mean.uniform_(-0.2, 0.2)
-                m.running_var.uniform_(0.5, 2.0)
-    net.eval()
+    net = _small_net(1)
     fused = fused_for_inference(net)
     assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in fused.modules())
     x = torch.rand(1, 3, 45, 61)

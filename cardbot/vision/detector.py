@@ -330,9 +330,11 @@ def _guessed(q: CardQuad) -> bool:
     Such an outline is reported only when its index can be read; a real card that is not
     read almost always shows a cleaner outline too (at least one sharp side and its region).
     A card the finder network is sure of is no guess, read or not (where the edges say little,
-    its outline is the network's: snap.judge)."""
+    its outline is the network's: snap.judge), nor is an outline where it marks such a card."""
+    if q.net_score >= NET_SURE:  # the finder network's card, or an outline where it marks one
+        return False
     if q.kind == "net":
-        return q.net_score < NET_SURE
+        return True
     return (q.kind in ("partial", "line2", "vote") or q.edge_support == 0.0
             or (q.kind == "line" and q.edge_support <= 0.5) or (q.kind == "grid" and q.edge_support <= 0.5))
 

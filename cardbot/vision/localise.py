@@ -19,6 +19,7 @@ judgement of each outline), line_hypotheses.py; this module runs them and dedupl
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import cv2
@@ -151,7 +152,8 @@ def _line_cards(found: list[CardQuad], gray: np.ndarray, ctx: FrameContext, thor
     # not see at all, gives way to a proposal that refines onto more
     weak = [q.edge_support <= 0.5 or _misplaced(q, nets) or (marked is not None and _unseen(q, nets))
             for q in found]
-    strong = [q for q, wk in zip(found, weak) if not wk]
+    # an outline at a card the network marks carries the network's score (detector._guessed)
+    strong = [_confirmed(q, nets) for q, wk in zip(found, weak) if not wk]
     weak_quads = [q for q, wk in zip(found, weak) if wk]
     out: list[CardQuad] = []
     # the straight-edge proposals only without the network: with it, none of them was kept on
@@ -203,6 +205,12 @@ UNSEEN_SHARE = 0.2  # ... and the nearest network centre this far off: no card t
 def _centre_and_short(q: CardQuad) -> tuple[np.ndarray, float]:
     c = q.corners_px
     return c.mean(axis=0), float(min(np.linalg.norm(c[1] - c[0]), np.linalg.norm(c[2] - c[1])))
+
+
+def _confirmed(q: CardQuad, nets: list[CardQuad]) -> CardQuad:
+    """q with the best score of the network's cards it lies at."""
+    score = max((n.net_score for n in nets if _explains(q, n)), default=0.0)
+    return dataclasses.replace(q, net_score=score) if score > q.net_score else q
 
 
 def _explains(q: CardQuad, net: CardQuad) -> bool:
