@@ -66,8 +66,7 @@ def judge(q: CardQuad, refined: np.ndarray, support: float, locked: tuple, ctx: 
     guessed = q.kind == "grid" or q.kind in GUESS_KINDS
     if q.kind == "net" and support < 0.5 and q.net_score >= NET_SURE:
         # the network saw a card where the edges say little: keep its outline as it laid it
-        # out (a refinement onto no edges only drifts); it must still look like a card's
-        # margin and, being a guess, be read (detector._guessed)
+        # out (a refinement onto no edges only drifts); it must still look like a card's margin
         out = CardQuad(order_clockwise(q.corners_px), q.fill, cut, support, q.kind, q.net_score)
         return out if margin_is_grey(out.corners_px, ctx) else None
     need = GRID_NEED if q.kind == "grid" else (0.5 if guessed or q.kind == "partial" or q.fill < GOOD_FILL else 0.0)
