@@ -150,10 +150,10 @@ def _line_cards(found: list[CardQuad], gray: np.ndarray, ctx: FrameContext, thor
     # an outline on half its sides or fewer (rebuilt from a corner, a cell of a touching group,
     # a picture frame, a region with faint edges), or one the network places elsewhere or does
     # not see at all, gives way to a proposal that refines onto more
-    weak = [q.edge_support <= 0.5 or _misplaced(q, nets) or (marked is not None and _unseen(q, nets))
-            for q in found]
+    marks = _Marks(nets)
+    weak = [q.edge_support <= 0.5 or marks.misplaced(q) or (marked is not None and marks.unseen(q)) for q in found]
     # an outline at a card the network marks carries the network's score (detector._guessed)
-    strong = [_confirmed(q, nets) for q, wk in zip(found, weak) if not wk]
+    strong = [marks.confirmed(q) for q, wk in zip(found, weak) if not wk]
     weak_quads = [q for q, wk in zip(found, weak) if wk]
     out: list[CardQuad] = []
     # the straight-edge proposals only without the network: with it, none of them was kept on
@@ -165,7 +165,10 @@ def _line_cards(found: list[CardQuad], gray: np.ndarray, ctx: FrameContext, thor
                                         ctx.card_size_mm, [q.corners_px for q in strong], blur=ctx.grey_blur)]
     # the network's cards first (those an outline already explains need no refinement): a line
     # proposal at the same place adds nothing to their refinement
-    props = [v for v in nets if not any(_explains(q, v) for q in strong)]
+    explained = np.zeros(len(nets), bool)
+    for q in strong:
+        explained |= marks.near(q, MISPLACED_SHARE)
+    props = [v for v, done in zip(nets, explained) if not done]
     props += [v for v in lines if not any(same_place(v, p) for p in nets)]
     if thorough:
         # card-size boxes voted for by the edges anywhere on the table, which need not end
@@ -187,13 +190,13 @@ def _line_cards(found: list[CardQuad], gray: np.ndarray, ctx: FrameContext, thor
         # every side on an edge: nothing lies on it (the card on top of a pair); nor on a card
         # of the network's that no other card it marks overlaps (a white card alone on a white
         # table shows no edges, but nothing covers it)
-        whole = r.edge_support >= 1.0 or (q.kind == "net" and _alone(q, r, nets))
+        whole = r.edge_support >= 1.0 or (q.kind == "net" and marks.alone(q, r))
         out.append(CardQuad(r.corners_px, 0.95 if whole else 0.85, r.cut, r.edge_support, q.kind, r.net_score))
     cards = strong + weak_quads + out
     # an outline not on all four edges where the network sees no card is none, on a frame where
     # the network marks the cards the edges show clearly (not, say, a deck unlike its renders)
-    if marked is not None and _network_agrees(cards, nets):
-        cards = [q for q in cards if not _unseen(q, nets)]
+    if marked is not None and marks.agrees(cards):
+        cards = [q for q in cards if not marks.unseen(q)]
     return cards
 
 
@@ -202,63 +205,68 @@ UNSEEN_SHARE = 0.2  # ... and the nearest network centre this far off: no card t
 # renders: 99 % of the correct outlines lie within 0.11 short sides of a network centre)
 
 
+class _Marks:
+    """The network's cards as arrays (centres (N, 2) px, scores (N,)), for the tests below."""
+
+    def __init__(self, nets: list[CardQuad]):
+        self.nets = nets
+        self.centres = np.array([n.corners_px.mean(axis=0) for n in nets]).reshape(-1, 2)
+        self.scores = np.array([n.net_score for n in nets])
+        self.sure = self.scores >= NET_SURE
+
+    def near(self, q: CardQuad, share: float) -> np.ndarray:
+        """(N,) whether each centre lies within share short sides of q's centre."""
+        c, short = _centre_and_short(q)
+        d = np.hypot(self.centres[:, 0] - c[0], self.centres[:, 1] - c[1])
+        return d < share * short
+
+    def confirmed(self, q: CardQuad) -> CardQuad:
+        """q with the best score of the network's cards it lies at (their centres within
+        MISPLACED_SHARE short sides)."""
+        at = self.near(q, MISPLACED_SHARE)
+        score = float(self.scores[at].max()) if at.any() else 0.0
+        return dataclasses.replace(q, net_score=score) if score > q.net_score else q
+
+    def unseen(self, q: CardQuad, strict: bool = False) -> bool:
+        """Whether an outline not on all four edges (strict: any outline) has no network centre
+        anywhere near its own (the patterns of a cloth, a patch of table between cards, a
+        rectangle on the wrong edges)."""
+        if (q.edge_support >= 1.0 and not strict) or q.kind == "net":
+            return False
+        return not self.near(q, UNSEEN_SHARE).any()
+
+    def misplaced(self, q: CardQuad) -> bool:
+        """Whether an outline is probably the wrong rectangle (completed under a neighbour, a
+        cell of a group, four sides on other cards' edges): a centre the network is sure of
+        lies inside it, off its centre, and none lies at its centre."""
+        if not self.nets or self.near(q, MISPLACED_SHARE).any():
+            return False
+        return bool((self.sure & self.near(q, 0.5)).any())
+
+    def agrees(self, found: list[CardQuad]) -> bool:
+        """Whether the network marks at least half of the outlines on all four edges (true when
+        there are none: on a white table the edges show nothing clearly)."""
+        clear = [q for q in found if q.edge_support >= 1.0 and q.kind != "net"]
+        return not clear or 2 * sum(not self.unseen(q, strict=True) for q in clear) >= len(clear)
+
+    def alone(self, net: CardQuad, r: CardQuad) -> bool:
+        """Whether no other card the network marks (sure or not) overlaps r, the refined outline
+        of its card `net`, or has its centre within 3/4 of r's long side (a card mostly under r)."""
+        others = [n.corners_px for n in self.nets if n is not net]
+        c = r.corners_px.mean(axis=0)
+        long = max(np.linalg.norm(r.corners_px[1] - r.corners_px[0]), np.linalg.norm(r.corners_px[2] - r.corners_px[1]))
+        return not (overlaps(r.corners_px, others, 0.02)
+                    or any(np.linalg.norm(o.mean(axis=0) - c) < 0.75 * long for o in others))
+
+
 def _centre_and_short(q: CardQuad) -> tuple[np.ndarray, float]:
-    c = q.corners_px
-    return c.mean(axis=0), float(min(np.linalg.norm(c[1] - c[0]), np.linalg.norm(c[2] - c[1])))
-
-
-def _confirmed(q: CardQuad, nets: list[CardQuad]) -> CardQuad:
-    """q with the best score of the network's cards it lies at."""
-    score = max((n.net_score for n in nets if _explains(q, n)), default=0.0)
-    return dataclasses.replace(q, net_score=score) if score > q.net_score else q
-
-
-def _explains(q: CardQuad, net: CardQuad) -> bool:
-    """Whether outline q lies at the network's card (their centres within MISPLACED_SHARE)."""
-    c, short = _centre_and_short(q)
-    return bool(np.linalg.norm(net.corners_px.mean(axis=0) - c) < MISPLACED_SHARE * short)
-
-
-def _alone(net: CardQuad, r: CardQuad, nets: list[CardQuad]) -> bool:
-    """Whether no other card the network marks (sure or not) overlaps r, the refined outline of
-    its card `net`, or has its centre within 3/4 of r's long side (a card mostly under r)."""
-    others = [n.corners_px for n in nets if n is not net]
-    c = r.corners_px.mean(axis=0)
-    long = max(np.linalg.norm(r.corners_px[1] - r.corners_px[0]), np.linalg.norm(r.corners_px[2] - r.corners_px[1]))
-    return not (overlaps(r.corners_px, others, 0.02) or any(np.linalg.norm(o.mean(axis=0) - c) < 0.75 * long
-                                                             for o in others))
-
-
-def _network_agrees(found: list[CardQuad], nets: list[CardQuad]) -> bool:
-    """Whether the network marks at least half of the outlines on all four edges (true when
-    there are none: on a white table the edges show nothing clearly)."""
-    clear = [q for q in found if q.edge_support >= 1.0 and q.kind != "net"]
-    return not clear or 2 * sum(not _unseen(q, nets, strict=True) for q in clear) >= len(clear)
-
-
-def _unseen(q: CardQuad, nets: list[CardQuad], strict: bool = False) -> bool:
-    """Whether an outline not on all four edges (strict: any outline) has no network centre
-    anywhere near its own (the patterns of a cloth, a patch of table between cards, a rectangle
-    on the wrong edges)."""
-    if (q.edge_support >= 1.0 and not strict) or q.kind == "net":
-        return False
-    c, short = _centre_and_short(q)
-    return not any(np.linalg.norm(n.corners_px.mean(axis=0) - c) < UNSEEN_SHARE * short for n in nets)
-
-
-def _misplaced(q: CardQuad, nets: list[CardQuad]) -> bool:
-    """Whether an outline is probably the wrong rectangle (completed under a neighbour, a cell of
-    a group, four sides on other cards' edges): a centre the network is sure of lies inside it,
-    off its centre, and none lies at its centre."""
-    if not nets:
-        return False
-    c, short = _centre_and_short(q)
-    d = np.array([np.linalg.norm(n.corners_px.mean(axis=0) - c) for n in nets])
-    sure = np.array([n.net_score >= NET_SURE for n in nets])
-    near = d < MISPLACED_SHARE * short
-    if near.any():
-        return False
-    return bool((sure & (d < 0.5 * short)).any())
+    """(centre (2,), short side) of an outline in px, computed once per quad."""
+    got = q.__dict__.get("_centre_short")
+    if got is None:
+        c = q.corners_px
+        got = (c.mean(axis=0), float(min(math.hypot(*(c[1] - c[0])), math.hypot(*(c[2] - c[1])))))
+        object.__setattr__(q, "_centre_short", got)
+    return got
 
 
 def _similar_sizes(quads: list[CardQuad]) -> list[CardQuad]:
