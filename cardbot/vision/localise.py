@@ -156,10 +156,11 @@ def _line_cards(found: list[CardQuad], gray: np.ndarray, ctx: FrameContext, thor
     strong = [marks.confirmed(q) for q, wk in zip(found, weak) if not wk]
     weak_quads = [q for q, wk in zip(found, weak) if wk]
     out: list[CardQuad] = []
-    # the straight-edge proposals only without the network: with it, none of them was kept on
-    # the 200 development scenes (the network's cards take their places first), and they cost
-    # about a fifth of the frame's time
-    lines = [] if marked is not None else [
+    # the straight-edge proposals only where the network is missing or not shown to see this
+    # frame's cards (it marks the clearly outlined ones): with it, none of them was kept on the
+    # 200 development scenes (its cards take their places first), and they cost a fifth of the time
+    trusted = marked is not None and any(q.edge_support >= 1.0 for q in found) and marks.agrees(found)
+    lines = [] if trusted else [
         CardQuad(order_clockwise(quad), 0.9, touches_border(quad, w, h, 1.0), 0.0, "line2" if two else "line")
         for quad, two in line_proposals(ctx.lab[:, :, 0], ctx.filled, ctx.scale, ctx.h_img_to_table,
                                         ctx.card_size_mm, [q.corners_px for q in strong], blur=ctx.grey_blur)]
