@@ -296,13 +296,15 @@ def detect(image_bgr: np.ndarray, image_to_table=None, *,
             if r.index_seen > readings[i].index_seen and r.confidence > readings[i].confidence:
                 readings[i] = r
                 uprights[i] = upright_corners_turned(turned[i])
-    # a card the network is sure of, outlined on few edges, may sit a few px off: where it read
-    # nothing, read it again from outlines shifted and turned a little; the surest reading wins
+    # a card the network marks may be outlined a few px off: where it read nothing, read it
+    # again from outlines shifted and turned a little, and keep the surest reading if it is sure
+    # (SURE: the best of 27 tries at a lower confidence was as often wrong as right on the
+    # development scenes)
     for i in [i for i, (q, r) in enumerate(zip(quads, readings)) if r.card == UNKNOWN and q.kind == "net"]:
         got = _read(ident, [corner_crops(image, v, card_size_mm, which[i]) for v in _nudged(uprights[i])],
                     min_confidence)
         best = max(got, key=lambda r: r.confidence)
-        if best.card != UNKNOWN:
+        if best.card != UNKNOWN and best.confidence >= SURE:
             readings[i] = best
     dets = []
     for q, corners, reading, occ in zip(quads, uprights, readings, occluded):
