@@ -9,6 +9,7 @@ import cv2
 import numpy as np
 import pytest
 import torch
+from nets import randomise_batchnorm
 
 from cardbot.vision.finder_data import CARD_FIELDS, card_targets, load_shards, render_shards
 from cardbot.vision.finder_maps import OUT_CHANNELS, SIZE_UNIT_PX, STRIDE, decode, quads_of
@@ -128,20 +129,11 @@ def test_cli_errors(tmp_path):
 
 
 def _small_net(seed: int):
-    """An eval-mode FinderNet (width 8) with BatchNorm statistics that are not the identity, so
-    that folding them is tested."""
+    """An eval-mode FinderNet (width 8) whose BatchNorms are not the identity."""
     from cardbot.vision.finder_net import FinderConfig, FinderNet
 
     torch.manual_seed(seed)
-    net = FinderNet(FinderConfig(width=8))
-    with torch.no_grad():
-        for m in net.modules():
-            if isinstance(m, torch.nn.BatchNorm2d):
-                m.running_mean.uniform_(-0.2, 0.2)
-                m.running_var.uniform_(0.5, 2.0)
-                m.weight.uniform_(0.5, 1.5)
-                m.bias.uniform_(-0.2, 0.2)
-    return net.eval()
+    return randomise_batchnorm(FinderNet(FinderConfig(width=8)))
 
 
 def test_numpy_inference_matches_torch():

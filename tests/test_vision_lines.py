@@ -7,6 +7,7 @@ import cv2
 import numpy as np
 import pytest
 import torch
+from nets import randomise_batchnorm
 from topdown import card_px, table_to_image
 
 from cardbot.sim.scene import card_corners_mm
@@ -97,15 +98,7 @@ def test_batched_refinement_equals_one_quad_at_a_time():
 
 def test_fused_identifier_gives_the_same_outputs():
     torch.manual_seed(0)
-    model = IndexNet(IndexNetConfig())
-    with torch.no_grad():  # non-trivial batch-norm statistics
-        for m in model.modules():
-            if isinstance(m, torch.nn.BatchNorm2d):
-                m.running_mean.uniform_(-0.5, 0.5)
-                m.running_var.uniform_(0.5, 2.0)
-                m.weight.uniform_(0.5, 1.5)
-                m.bias.uniform_(-0.2, 0.2)
-    model.eval()
+    model = randomise_batchnorm(IndexNet(IndexNetConfig()), mean=0.5)
     fused = fused_for_inference(model)
     assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in fused.modules())
     x = normalise_crops(torch.randint(0, 256, (5, 56, 28, 3), dtype=torch.uint8))
