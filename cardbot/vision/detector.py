@@ -21,8 +21,8 @@ from ..errors import BadInput, CardbotError
 from .errors import check_bgr_image
 from .identify import CORNERS, Identifier, corner_crops, load_identifier, pool_reading
 from .localise import CardQuad, find_card_quads
-from .snap import NET_SURE
 from .quad_fit import points_in_polygon
+from .snap import NET_SURE
 
 CARD_SIZE_MM = (63.0, 88.0)
 SURE = 0.97  # a first corner read at least this confidently needs no second corner
