@@ -157,3 +157,14 @@ def test_folded_batchnorm_gives_the_same_maps():
     x = torch.rand(1, 3, 45, 61)
     with torch.no_grad():
         assert torch.allclose(net(x), fused(x), atol=1e-4)
+
+
+def test_cli_says_when_there_are_too_few_frames(tmp_path):
+    from typer.testing import CliRunner
+
+    from cardbot.cli.app import app
+
+    render_shards(tmp_path, scenes=2, shard=2, log=lambda s: None)
+    r = CliRunner().invoke(app, ["train", "finder", "--data", str(tmp_path), "--out", str(tmp_path / "f.pt")])
+    assert r.exit_code == 2 and "holds 2 frames" in r.output and "cardbot data finder" in r.output
+    assert not (tmp_path / "f.pt").exists()

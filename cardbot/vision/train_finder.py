@@ -155,7 +155,8 @@ def train(data: Path, out: Path, config: TrainConfig, resume: bool = False, log=
     rng = np.random.default_rng(config.seed)
     images, cards = load_shards(data)
     if len(images) <= config.val_images:
-        raise ValueError(f"{data} holds {len(images)} frames; render more (finder_data.py)")
+        raise ValueError(f"{data} holds {len(images)} frames, not more than the {config.val_images} kept for "
+                         f"validation; render more with `cardbot data finder --out {data} --scenes N`")
     val = (images[-config.val_images:], cards[-config.val_images:])
     images, cards = images[:-config.val_images], cards[:-config.val_images]
     net = FinderNet(FinderConfig(width=config.width))
