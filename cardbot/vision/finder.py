@@ -62,19 +62,23 @@ def finder_proposals(image_bgr: np.ndarray, h_img_to_table: np.ndarray | None, c
     found = decode(maps, threshold)
     if h_img_to_table is None:
         return list(zip(quads_of(found, scale), found[:, 0]))
-    out = []
+    if not len(found):
+        return []
+    # each card's centre and a point 10 frame px along its long axis, onto the table in one go
+    c_px = found[:, 1:3] / scale
+    tip_px = c_px + 10.0 * np.stack([np.cos(found[:, 3]), np.sin(found[:, 3])], axis=1)
+    mm = to_table(h_img_to_table, np.concatenate([c_px, tip_px])).reshape(2, -1, 2)  # (2, P, 2)
     wmm, hmm = card_size_mm
-    for row in found:
-        c_px = row[1:3] / scale
-        a = row[3]
-        tip_px = c_px + 10.0 * np.array([np.cos(a), np.sin(a)])  # 10 frame px along the long axis
-        c_mm, tip_mm = to_table(h_img_to_table, np.array([c_px, tip_px]))
+    rects, scores = [], []
+    for c_mm, tip_mm, score in zip(mm[0], mm[1], found[:, 0]):
         along = tip_mm - c_mm
         n = float(np.linalg.norm(along))
         if not np.isfinite(n) or n < 1e-9:
             continue
         along /= n
-        across = np.array([along[1], -along[0]])
-        rect_mm = rect_corners(c_mm, across, along, wmm / 2, hmm / 2)
-        out.append((to_image(inverse(h_img_to_table), rect_mm), float(row[0])))
-    return out
+        rects.append(rect_corners(c_mm, np.array([along[1], -along[0]]), along, wmm / 2, hmm / 2))
+        scores.append(float(score))
+    if not rects:
+        return []
+    quads = to_image(inverse(h_img_to_table), np.concatenate(rects)).reshape(-1, 4, 2)
+    return list(zip(quads, scores))

@@ -29,7 +29,7 @@ from .court_candidates import court_candidates
 from .finder import finder_proposals
 from .line_hypotheses import line_proposals, overlaps
 from .outline import (GOOD_FILL, MAX_AREA_FRAC, MIN_AREA_FRAC, WORK_LONG_SIDE_PX, CardQuad, FrameContext,
-                      angles_ok, same_place)
+                      angles_ok, centre_and_short, same_place)
 from .rect_votes import rect_proposals
 from .quad_fit import contour_areas, order_clockwise, poly_area, refine_quad, touches_border
 from .region_candidates import region_candidates
@@ -168,7 +168,7 @@ def _line_cards(found: list[CardQuad], gray: np.ndarray, ctx: FrameContext, thor
     # proposal at the same place adds nothing to their refinement
     explained = np.zeros(len(nets), bool)
     for q in strong:
-        explained |= marks.near(q, MISPLACED_SHARE)
+        explained |= marks.distances(q) < MISPLACED_SHARE
     props = [v for v, done in zip(nets, explained) if not done]
     props += [v for v in lines if not any(same_place(v, p) for p in nets)]
     if thorough:
@@ -211,20 +211,19 @@ class _Marks:
 
     def __init__(self, nets: list[CardQuad]):
         self.nets = nets
-        self.centres = np.array([n.corners_px.mean(axis=0) for n in nets]).reshape(-1, 2)
+        self.centres = np.array([centre_and_short(n)[0] for n in nets]).reshape(-1, 2)
         self.scores = np.array([n.net_score for n in nets])
         self.sure = self.scores >= NET_SURE
 
-    def near(self, q: CardQuad, share: float) -> np.ndarray:
-        """(N,) whether each centre lies within share short sides of q's centre."""
-        c, short = _centre_and_short(q)
-        d = np.hypot(self.centres[:, 0] - c[0], self.centres[:, 1] - c[1])
-        return d < share * short
+    def distances(self, q: CardQuad) -> np.ndarray:
+        """(N,) distance of each centre from q's centre, in q's short sides."""
+        c, short = centre_and_short(q)
+        return np.hypot(self.centres[:, 0] - c[0], self.centres[:, 1] - c[1]) / max(short, 1e-9)
 
     def confirmed(self, q: CardQuad) -> CardQuad:
         """q with the best score of the network's cards it lies at (their centres within
         MISPLACED_SHARE short sides)."""
-        at = self.near(q, MISPLACED_SHARE)
+        at = self.distances(q) < MISPLACED_SHARE
         score = float(self.scores[at].max()) if at.any() else 0.0
         return dataclasses.replace(q, net_score=score) if score > q.net_score else q
 
@@ -234,15 +233,14 @@ class _Marks:
         rectangle on the wrong edges)."""
         if (q.edge_support >= 1.0 and not strict) or q.kind == "net":
             return False
-        return not self.near(q, UNSEEN_SHARE).any()
+        return not (self.distances(q) < UNSEEN_SHARE).any()
 
     def misplaced(self, q: CardQuad) -> bool:
         """Whether an outline is probably the wrong rectangle (completed under a neighbour, a
         cell of a group, four sides on other cards' edges): a centre the network is sure of
         lies inside it, off its centre, and none lies at its centre."""
-        if not self.nets or self.near(q, MISPLACED_SHARE).any():
-            return False
-        return bool((self.sure & self.near(q, 0.5)).any())
+        d = self.distances(q)
+        return not (d < MISPLACED_SHARE).any() and bool((self.sure & (d < 0.5)).any())
 
     def agrees(self, found: list[CardQuad]) -> bool:
         """Whether the network marks at least half of the outlines on all four edges (true when
@@ -253,21 +251,11 @@ class _Marks:
     def alone(self, net: CardQuad, r: CardQuad) -> bool:
         """Whether no other card the network marks (sure or not) overlaps r, the refined outline
         of its card `net`, or has its centre within 3/4 of r's long side (a card mostly under r)."""
-        others = [n.corners_px for n in self.nets if n is not net]
-        c = r.corners_px.mean(axis=0)
-        long = max(np.linalg.norm(r.corners_px[1] - r.corners_px[0]), np.linalg.norm(r.corners_px[2] - r.corners_px[1]))
-        return not (overlaps(r.corners_px, others, 0.02)
-                    or any(np.linalg.norm(o.mean(axis=0) - c) < 0.75 * long for o in others))
-
-
-def _centre_and_short(q: CardQuad) -> tuple[np.ndarray, float]:
-    """(centre (2,), short side) of an outline in px, computed once per quad."""
-    got = q.__dict__.get("_centre_short")
-    if got is None:
-        c = q.corners_px
-        got = (c.mean(axis=0), float(min(math.hypot(*(c[1] - c[0])), math.hypot(*(c[2] - c[1])))))
-        object.__setattr__(q, "_centre_short", got)
-    return got
+        other = np.array([n is not net for n in self.nets], bool)
+        c = r.corners_px
+        long = max(math.hypot(*(c[1] - c[0])), math.hypot(*(c[2] - c[1])))
+        near = np.hypot(*(self.centres[other] - c.mean(axis=0)).T) < 0.75 * long
+        return not (near.any() or overlaps(c, [n.corners_px for n in self.nets if n is not net], 0.02))
 
 
 def _similar_sizes(quads: list[CardQuad]) -> list[CardQuad]:

@@ -11,7 +11,7 @@ from typing import Mapping
 
 import numpy as np
 
-BN_EPS = 1e-5  # torch's BatchNorm2d default
+from .np_index_net import conv3x3, fold_conv_bn
 
 
 class NpFinderNet:
@@ -19,11 +19,7 @@ class NpFinderNet:
         sd = {k: np.asarray(v) for k, v in ckpt["state_dict"].items()}
 
         def block(prefix: str, stride: int = 1) -> tuple:  # Conv-BN(-ReLU) at prefix.0, prefix.1
-            w = sd[f"{prefix}.0.weight"].astype(np.float64)
-            bn = f"{prefix}.1"
-            scale = sd[f"{bn}.weight"] / np.sqrt(sd[f"{bn}.running_var"].astype(np.float64) + BN_EPS)
-            return ((w * scale[:, None, None, None]).astype(np.float32),
-                    (sd[f"{bn}.bias"] - sd[f"{bn}.running_mean"] * scale).astype(np.float32), stride)
+            return fold_conv_bn(sd, f"{prefix}.0.weight", f"{prefix}.1") + (stride,)
 
         def res(prefix: str) -> tuple:
             return block(f"{prefix}.a"), block(f"{prefix}.b")
@@ -64,16 +60,7 @@ def _relu(x: np.ndarray) -> np.ndarray:
 
 def _conv(x: np.ndarray, w: np.ndarray, b: np.ndarray, stride: int) -> np.ndarray:
     """x (C, H, W), w (O, C, 3, 3), zero padding 1, stride 1 or 2 -> (O, H', W')."""
-    c, h, wd = x.shape
-    ho, wo = (h - 1) // stride + 1, (wd - 1) // stride + 1
-    xp = np.pad(x, ((0, 0), (1, 1), (1, 1)))
-    cols = np.empty((c, 3, 3, ho, wo), np.float32)
-    for i in range(3):
-        for j in range(3):
-            cols[:, i, j] = xp[:, i:i + stride * (ho - 1) + 1:stride, j:j + stride * (wo - 1) + 1:stride]
-    out = w.reshape(w.shape[0], -1) @ cols.reshape(c * 9, -1)
-    out += b[:, None]
-    return out.reshape(-1, ho, wo)
+    return conv3x3(x[:, None], w, b, stride)[:, 0]
 
 
 def _conv1(x: np.ndarray, w: np.ndarray, b: np.ndarray) -> np.ndarray:

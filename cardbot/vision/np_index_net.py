@@ -42,10 +42,7 @@ class NpIndexNet:
             if kind == "pool":
                 self.stages.append(("pool",))
                 continue
-            w, bn = sd[f"features.{i}.weight"].astype(np.float64), f"features.{i + 1}"
-            scale = sd[f"{bn}.weight"] / np.sqrt(sd[f"{bn}.running_var"] + BN_EPS)  # (O,)
-            self.stages.append(("conv", (w * scale[:, None, None, None]).astype(np.float32),
-                                (sd[f"{bn}.bias"] - sd[f"{bn}.running_mean"] * scale).astype(np.float32)))
+            self.stages.append(("conv",) + fold_conv_bn(sd, f"features.{i}.weight", f"features.{i + 1}"))
         f32 = lambda k: sd[k].astype(np.float32)  # noqa: E731
         self.fc = (f32("shared.1.weight"), f32("shared.1.bias"))
         self.rank = (f32("rank_head.weight"), f32("rank_head.bias"))
@@ -62,7 +59,7 @@ class NpIndexNet:
         z = np.ascontiguousarray(x.transpose(1, 0, 2, 3))  # (C, N, H, W): channels first for the products
         for stage in self.stages:
             if stage[0] == "conv":
-                z = np.maximum(_conv3x3(z, stage[1], stage[2]), 0)
+                z = np.maximum(conv3x3(z, stage[1], stage[2]), 0)
             else:
                 c, b, h, w = z.shape
                 z = z[:, :, :h // 2 * 2, :w // 2 * 2].reshape(c, b, h // 2, 2, w // 2, 2).max(axis=(3, 5))
@@ -73,13 +70,24 @@ class NpIndexNet:
         return softmax(rank, 1).astype(np.float64), softmax(suit, 1).astype(np.float64)
 
 
-def _conv3x3(x: np.ndarray, w: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """x (C, N, H, W), w (O, C, 3, 3), stride 1, zero padding 1 -> (O, N, H, W), one matrix product."""
+def fold_conv_bn(sd: Mapping[str, np.ndarray], weight_key: str, bn: str) -> tuple[np.ndarray, np.ndarray]:
+    """(weight (O, C, 3, 3), bias (O,)) float32 of the bias-free conv at weight_key with the
+    eval-mode BatchNorm named bn (its weight, bias, running_mean, running_var) folded in."""
+    w = sd[weight_key].astype(np.float64)
+    scale = sd[f"{bn}.weight"] / np.sqrt(sd[f"{bn}.running_var"] + BN_EPS)  # (O,)
+    return ((w * scale[:, None, None, None]).astype(np.float32),
+            (sd[f"{bn}.bias"] - sd[f"{bn}.running_mean"] * scale).astype(np.float32))
+
+
+def conv3x3(x: np.ndarray, w: np.ndarray, b: np.ndarray, stride: int = 1) -> np.ndarray:
+    """x (C, N, H, W), w (O, C, 3, 3), zero padding 1, stride 1 or 2 -> (O, N, H', W') with
+    H' = ceil(H / stride) (as torch), one matrix product."""
     c, n, h, wd = x.shape
+    ho, wo = (h - 1) // stride + 1, (wd - 1) // stride + 1
     xp = np.pad(x, ((0, 0), (0, 0), (1, 1), (1, 1)))
-    cols = np.empty((c, 3, 3, n, h, wd), dtype=x.dtype)
+    cols = np.empty((c, 3, 3, n, ho, wo), dtype=x.dtype)
     for i in range(3):
         for j in range(3):
-            cols[:, i, j] = xp[:, :, i:i + h, j:j + wd]
-    out = w.reshape(w.shape[0], -1) @ cols.reshape(c * 9, -1) + b[:, None]  # (O, N*H*W)
-    return out.reshape(-1, n, h, wd)
+            cols[:, i, j] = xp[:, :, i:i + stride * (ho - 1) + 1:stride, j:j + stride * (wo - 1) + 1:stride]
+    out = w.reshape(w.shape[0], -1) @ cols.reshape(c * 9, -1) + b[:, None]  # (O, N*H'*W')
+    return out.reshape(-1, n, ho, wo)

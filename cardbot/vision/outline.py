@@ -78,6 +78,17 @@ def _place(q: CardQuad) -> tuple:
     return got
 
 
+def centre_and_short(q: CardQuad) -> tuple[np.ndarray, float]:
+    """(mean of the corners (2,), shorter of the first two sides) of an outline in px, computed
+    once per quad."""
+    got = q.__dict__.get("_centre_short")
+    if got is None:
+        c = q.corners_px
+        got = (c.mean(axis=0), float(min(math.hypot(*(c[1] - c[0])), math.hypot(*(c[2] - c[1])))))
+        object.__setattr__(q, "_centre_short", got)  # a cache, not a field, as _place
+    return got
+
+
 def angles_ok(quad: np.ndarray, lo: float = 40.0, hi: float = 140.0) -> bool:
     """Every corner of the quad between lo and hi degrees (a card seen up to ~45 deg oblique)."""
     q = np.asarray(quad, np.float64)

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .outline import GOOD_FILL, GRID_NEED, CardQuad, FrameContext
+from .outline import GOOD_FILL, GRID_NEED, CardQuad, FrameContext, centre_and_short
 from .quad_fit import order_clockwise, refine_quads, touches_border
 from .size_prior import inverse, table_sides_mm, to_image, to_table
 
@@ -50,7 +50,7 @@ def judge(q: CardQuad, refined: np.ndarray, support: float, locked: tuple, ctx: 
     w, h = ctx.full_size
     if ctx.h_img_to_table is not None and 0.25 < support < 1.0:
         refined = _complete_by_size(refined, locked, ctx)
-    if q.kind == "net" and _drift(q.corners_px, refined) > NET_DRIFT:
+    if q.kind == "net" and _drift(q, refined) > NET_DRIFT:
         support = 0.0  # the refinement left the network's centre for a neighbour's edges: undo it
     cut = q.cut or touches_border(refined, w, h, 1.0)
     out = CardQuad(order_clockwise(refined), q.fill, cut, support, q.kind, q.net_score)
@@ -83,10 +83,10 @@ def judge(q: CardQuad, refined: np.ndarray, support: float, locked: tuple, ctx: 
     return out
 
 
-def _drift(before: np.ndarray, after: np.ndarray) -> float:
-    """How far an outline's centre moved, in short sides of the outline before."""
-    short = min(np.linalg.norm(before[1] - before[0]), np.linalg.norm(before[2] - before[1]))
-    return float(np.linalg.norm(np.mean(after, axis=0) - np.mean(before, axis=0)) / max(short, 1e-9))
+def _drift(q: CardQuad, after: np.ndarray) -> float:
+    """How far outline q's centre moved to after's (4, 2), in q's short sides."""
+    c, short = centre_and_short(q)
+    return float(np.linalg.norm(np.mean(after, axis=0) - c) / max(short, 1e-9))
 
 
 def _complete_by_size(quad: np.ndarray, locked: tuple, ctx: FrameContext) -> np.ndarray:
