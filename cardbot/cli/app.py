@@ -51,8 +51,8 @@ def root(
 
 
 from . import (arm_cmd, baselines_cmd, bench_cmd, calibrate_cmd, config_cmd, data_cards_cmd,  # noqa: E402
-               data_cmd, data_synthetic_cmd, detect, eval_cmd, finder_cmd, repl_cmd, replay_cmd, say_cmd, train_cmd,
-               train_identifier_cmd)
+               data_cmd, data_synthetic_cmd, detect, eval_cmd, face_cmd, finder_cmd, repl_cmd, replay_cmd, say_cmd,
+               train_cmd, train_identifier_cmd)
 
 config_cmd.register(app)
 bench_cmd.register(app)
@@ -61,6 +61,7 @@ arm_cmd.register(app)
 calibrate_cmd.register(app)
 train_identifier_cmd.add_to(train_cmd.train_app)
 finder_cmd.add_train(train_cmd.train_app)
+face_cmd.add_train(train_cmd.train_app)
 baselines_cmd.add_train(train_cmd.train_app)
 train_cmd.register(app)
 baselines_cmd.add_eval(eval_cmd.eval_app)
@@ -68,6 +69,7 @@ eval_cmd.register(app)
 data_cards_cmd.add_to(data_cmd.data_app)
 data_synthetic_cmd.add_to(data_cmd.data_app)
 finder_cmd.add_data(data_cmd.data_app)
+face_cmd.add_data(data_cmd.data_app)
 data_cmd.register(app)
 say_cmd.register(app)
 repl_cmd.register(app)

@@ -10,6 +10,7 @@ part of it is hidden), "unreadable" (its index could not be read: card is "unkno
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -19,6 +20,7 @@ import numpy as np
 from ..cards import UNKNOWN
 from ..errors import BadInput, CardbotError
 from .errors import check_bgr_image
+from .face_read import face_crop, joined_reading, load_face_reader
 from .identify import CORNERS, Identifier, corner_crops, load_identifier, pool_reading
 from .localise import CardQuad, find_card_quads
 from .quad_fit import points_in_polygon
@@ -26,6 +28,10 @@ from .snap import NET_SURE
 
 CARD_SIZE_MM = (63.0, 88.0)
 SURE = 0.97  # a first corner read at least this confidently needs no second corner
+FACE_SURE = 0.9  # a reading the whole face changes must be at least this sure (see _faces_read)
+FACE_WEIGHT = 1.0  # the face's say against the corners' (an exponent on its probabilities)
+FACE_OCCLUDED = False  # whether hidden cards are read from their faces too
+FACE_CONFLICT = False
 # corner i's neighbours round a quad (indexing: np.roll's call costs more than the work here)
 _IDX, _NEXT, _PREV, _OPPOSITE = np.arange(4), np.array([1, 2, 3, 0]), np.array([3, 0, 1, 2]), np.array([2, 3, 0, 1])
 
@@ -306,6 +312,7 @@ def detect(image_bgr: np.ndarray, image_to_table=None, *,
         best = max(got, key=lambda r: r.confidence)
         if best.card != UNKNOWN and best.confidence >= SURE:
             readings[i] = best
+    _faces_read(image, uprights, readings, occluded, card_size_mm, min_confidence)
     dets = []
     for q, corners, reading, occ in zip(quads, uprights, readings, occluded):
         if reading.card == UNKNOWN and _guessed(q):
@@ -322,6 +329,23 @@ def detect(image_bgr: np.ndarray, image_to_table=None, *,
                               card_angle_deg(corners, h_img_to_table), reading.confidence, flags, centre_mm))
     dets.sort(key=lambda d: (round(d.center_px[1] / 40.0), d.center_px[0]))
     return dets
+
+
+def _faces_read(image: np.ndarray, uprights: list, readings: list, occluded: list,
+                card_size_mm: tuple[float, float], min_confidence: float) -> None:
+    """Where the corners are unsure, join their reading with the whole face's (face_read.py),
+    in place. A changed reading must be FACE_SURE; without the face reader's weights, nothing."""
+    faces = load_face_reader()
+    unsure = [i for i, r in enumerate(readings) if r.confidence < SURE and (FACE_OCCLUDED or not occluded[i])]
+    if faces is None or not unsure:
+        return
+    rank_p, suit_p = faces.probabilities(np.stack([face_crop(image, uprights[i], card_size_mm) for i in unsure]))
+    for k, i in enumerate(unsure):
+        joined = joined_reading(readings[i], rank_p[k], suit_p[k], min_confidence, FACE_WEIGHT)
+        if joined.card == readings[i].card or joined.confidence >= FACE_SURE:
+            readings[i] = joined
+        elif FACE_CONFLICT and readings[i].card != UNKNOWN:
+            readings[i] = dataclasses.replace(joined, card=UNKNOWN)
 
 
 def _guessed(q: CardQuad) -> bool:

@@ -1,0 +1,66 @@
+"""`cardbot data faces` and `cardbot train faces`: the whole-face reader's renders and training."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from ..errors import BadInput
+from .common import err, out
+
+
+def _log(line: str) -> None:
+    err.print(line, markup=False, highlight=False)
+
+
+def add_data(data_app: typer.Typer) -> None:
+    @data_app.command("faces")
+    def faces_data(
+        out_dir: Annotated[Path, typer.Option("--out", help="Folder for the shards (shard-NNNNN.npz).")],
+        scenes: Annotated[int, typer.Option(help="Virtual tabletop scenes to render in all.")] = 3000,
+        shard: Annotated[int, typer.Option(help="Scenes per shard file.")] = 100,
+        worker: Annotated[int, typer.Option(help="This process renders the shards k with k % workers == worker.")] = 0,
+        workers: Annotated[int, typer.Option(help="Processes rendering the same folder at once.")] = 1,
+    ) -> None:
+        """Render card faces with their true rank and suit for `cardbot train faces` (resumable)."""
+        if scenes < 1 or shard < 1 or workers < 1 or not 0 <= worker < workers:
+            raise BadInput("--scenes, --shard and --workers must be >= 1 and --worker between 0 and --workers - 1")
+        from ..vision.train_face import render_shards
+
+        n = render_shards(out_dir, scenes, shard, worker, workers, log=_log)
+        out.print(f"wrote {n} shards to {out_dir}")
+
+
+def add_train(train_app: typer.Typer) -> None:
+    @train_app.command("faces")
+    def faces_train(
+        data: Annotated[Path, typer.Option(help="Folder of shards from `cardbot data faces`.")],
+        out_path: Annotated[Path, typer.Option("--out", help="Where to write the best weights (.pt).")] = Path(
+            "weights/card-face.pt"),
+        epochs: Annotated[int, typer.Option(help="Passes over the training crops.")] = 12,
+        batch: Annotated[int, typer.Option(help="Crops per optimiser step.")] = 128,
+        lr: Annotated[float, typer.Option(help="Peak learning rate (AdamW, cosine decay).")] = 2e-3,
+        seed: Annotated[int, typer.Option(help="Seed of the weights, order and augmentation.")] = 0,
+        threads: Annotated[int, typer.Option(help="Torch threads.")] = 2,
+        shift_px: Annotated[float, typer.Option(
+            help="Shift half the crops by up to this many px (and turn them a little); 0 = no shift.")] = 3.0,
+        resume: Annotated[bool, typer.Option(help="Go on from OUT.last.pt.")] = False,
+    ) -> None:
+        """Train the whole-face reader; the last shard is its validation."""
+        if epochs < 1 or batch < 1 or threads < 1 or lr <= 0 or not 0 <= shift_px <= 10:
+            raise BadInput("--epochs, --batch and --threads must be >= 1, --lr > 0 and --shift-px between 0 and 10")
+        if not data.is_dir() or not any(data.glob("shard-*.npz")):
+            raise BadInput(f"--data {data} holds no shards; write them with `cardbot data faces --out {data}`")
+        if out_path.suffix != ".pt":
+            raise BadInput(f"--out {out_path} should end in .pt (a torch checkpoint)")
+        from ..vision.train_face import TrainConfig, train
+
+        config = TrainConfig(epochs=epochs, batch=batch, lr=lr, seed=seed, threads=threads, shift_px=shift_px)
+        out_path.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            result = train(data, out_path, config, resume=resume, log=_log)
+        except ValueError as e:
+            raise BadInput(str(e)) from None
+        out.print(f"wrote {out_path}: {result}")
