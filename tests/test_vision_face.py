@@ -69,16 +69,29 @@ def _face(rank: int, suit: int, sharp: float, none: float = 0.0):
 
 
 def test_the_face_decides_where_the_corners_are_unsure():
+    from cardbot.vision.detector import FACE_WEIGHT
+
     flat = CardReading(UNKNOWN, 0.1, np.full(13, 1 / 13), np.full(4, 0.25), 0.2)
-    got = joined_reading(flat, *_face(7, 3, 0.99), min_confidence=0.6)
+    got = joined_reading(flat, *_face(7, 3, 0.99), 0.6, FACE_WEIGHT)
     assert got.card == "8s" and got.confidence > 0.9
     # a face the network does not see as a card changes nothing
     unsure = _reading(7, 0, 0.7)
-    assert joined_reading(unsure, *_face(2, 3, 0.0, none=0.99), 0.6).card == UNKNOWN
+    assert joined_reading(unsure, *_face(2, 3, 0.0, none=0.99), 0.6, FACE_WEIGHT).card == UNKNOWN
     # agreeing views make each other surer, disagreeing ones less sure
-    agree, clash = joined_reading(unsure, *_face(7, 0, 0.8), 0.6), joined_reading(unsure, *_face(7, 3, 0.8), 0.6)
+    agree = joined_reading(unsure, *_face(7, 0, 0.8), 0.6, FACE_WEIGHT)
+    clash = joined_reading(unsure, *_face(7, 3, 0.8), 0.6, FACE_WEIGHT)
     assert agree.card == "8c" and agree.confidence > 0.9 > unsure.confidence
     assert clash.confidence < agree.confidence
+
+
+def test_a_face_sure_of_itself_does_not_overrule_a_clearly_read_suit():
+    """A real deck's diamonds read as hearts by the face network at 0.9999: the floor keeps the
+    corners' clear reading of the suit."""
+    from cardbot.vision.detector import FACE_WEIGHT
+
+    corner = _reading(5, 1, 0.999)  # 6d
+    assert joined_reading(corner, *_face(5, 2, 0.9999), 0.6, FACE_WEIGHT).card == "6d"
+    assert joined_reading(corner, *_face(5, 2, 0.9999), 0.6, FACE_WEIGHT, floor=0.0).card == "6h"
 
 
 def test_a_missing_or_wrong_weights_file(tmp_path):

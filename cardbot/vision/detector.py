@@ -5,7 +5,8 @@
         print(d.card, d.center_px, d.center_mm, d.angle_deg, d.confidence, d.flags)
 
 Flags: "cut" (runs off the image: never pick it), "occluded" (another card lies on it or
-part of it is hidden), "unreadable" (its index could not be read: card is "unknown").
+part of it is hidden), "unreadable" (neither its index nor its face could be read surely:
+card is "unknown").
 """
 
 from __future__ import annotations
@@ -29,9 +30,7 @@ from .snap import NET_SURE
 CARD_SIZE_MM = (63.0, 88.0)
 SURE = 0.97  # a first corner read at least this confidently needs no second corner
 FACE_SURE = 0.9  # a reading the whole face changes must be at least this sure (see _faces_read)
-FACE_WEIGHT = 1.0  # the face's say against the corners' (an exponent on its probabilities)
-FACE_OCCLUDED = False  # whether hidden cards are read from their faces too
-FACE_CONFLICT = False
+FACE_WEIGHT = 2.0  # the face's say against the corners' (an exponent on its probabilities; dev scenes)
 # corner i's neighbours round a quad (indexing: np.roll's call costs more than the work here)
 _IDX, _NEXT, _PREV, _OPPOSITE = np.arange(4), np.array([1, 2, 3, 0]), np.array([3, 0, 1, 2]), np.array([2, 3, 0, 1])
 
@@ -42,7 +41,7 @@ class Detection:
     corners_px: np.ndarray  # (4, 2) TL, TR, BR, BL of the upright card (top = the end nearer the image top)
     center_px: tuple[float, float]  # where the diagonals cross (the true centre under perspective)
     angle_deg: float  # counter-clockwise rotation from upright, in (-90, 90]; table frame when calibrated
-    confidence: float  # 0..1, from the index classifier's corner agreement
+    confidence: float  # 0..1: the corner indexes' reading (joined with the whole face's where they were unsure)
     flags: tuple[str, ...] = ()  # "cut", "occluded", "unreadable"
     center_mm: tuple[float, float] | None = None  # table mm, when an image->table homography is given
 
@@ -312,7 +311,7 @@ def detect(image_bgr: np.ndarray, image_to_table=None, *,
         best = max(got, key=lambda r: r.confidence)
         if best.card != UNKNOWN and best.confidence >= SURE:
             readings[i] = best
-    _faces_read(image, uprights, readings, occluded, card_size_mm, min_confidence)
+    _faces_read(image, uprights, readings, card_size_mm, min_confidence)
     dets = []
     for q, corners, reading, occ in zip(quads, uprights, readings, occluded):
         if reading.card == UNKNOWN and _guessed(q):
@@ -331,20 +330,21 @@ def detect(image_bgr: np.ndarray, image_to_table=None, *,
     return dets
 
 
-def _faces_read(image: np.ndarray, uprights: list, readings: list, occluded: list,
-                card_size_mm: tuple[float, float], min_confidence: float) -> None:
-    """Where the corners are unsure, join their reading with the whole face's (face_read.py),
-    in place. A changed reading must be FACE_SURE; without the face reader's weights, nothing."""
-    faces = load_face_reader()
-    unsure = [i for i, r in enumerate(readings) if r.confidence < SURE and (FACE_OCCLUDED or not occluded[i])]
-    if faces is None or not unsure:
+def _faces_read(image: np.ndarray, uprights: list, readings: list, card_size_mm: tuple[float, float],
+                min_confidence: float) -> None:
+    """Where the corners are unsure (below SURE), join their reading with the whole face's
+    (face_read.py), in place. A change of card must be FACE_SURE; a reading the face contradicts
+    without being sure becomes unknown. Without the face reader's weights, nothing changes."""
+    unsure = [i for i, r in enumerate(readings) if r.confidence < SURE]
+    faces = load_face_reader() if unsure else None
+    if faces is None:
         return
     rank_p, suit_p = faces.probabilities(np.stack([face_crop(image, uprights[i], card_size_mm) for i in unsure]))
     for k, i in enumerate(unsure):
         joined = joined_reading(readings[i], rank_p[k], suit_p[k], min_confidence, FACE_WEIGHT)
         if joined.card == readings[i].card or joined.confidence >= FACE_SURE:
             readings[i] = joined
-        elif FACE_CONFLICT and readings[i].card != UNKNOWN:
+        elif readings[i].card != UNKNOWN:  # two views that disagree: say so rather than guess
             readings[i] = dataclasses.replace(joined, card=UNKNOWN)
 
 
