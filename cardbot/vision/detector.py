@@ -11,9 +11,8 @@ card is "unknown").
 
 from __future__ import annotations
 
-import dataclasses
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
@@ -345,7 +344,7 @@ def _faces_read(image: np.ndarray, uprights: list, readings: list, card_size_mm:
         if joined.card == readings[i].card or joined.confidence >= FACE_SURE:
             readings[i] = joined
         elif readings[i].card != UNKNOWN:  # two views that disagree: say so rather than guess
-            readings[i] = dataclasses.replace(joined, card=UNKNOWN)
+            readings[i] = replace(joined, card=UNKNOWN)
 
 
 def _guessed(q: CardQuad) -> bool:
