@@ -16,3 +16,16 @@ def randomise_batchnorm(model: torch.nn.Module, mean: float = 0.2) -> torch.nn.M
                 m.weight.uniform_(0.5, 1.5)
                 m.bias.uniform_(-0.2, 0.2)
     return model.eval()
+
+
+def dev_frame(seed: int, layout: str):
+    """(image, the cards at least half visible and not cut, image -> table homography) of a
+    development scene (seeds 900000..: never trained on) under its random camera."""
+    import numpy as np
+
+    from cardbot.sim.tabletop import random_camera, random_scene, render
+
+    cam = random_camera(seed)
+    r = render(random_scene(seed, layout=layout, camera=cam), cam, seed)
+    return r.image_bgr, [t for t in r.cards if t.visible_fraction >= 0.5 and not t.cut], \
+        np.linalg.inv(cam.homography_table_to_image())

@@ -5,19 +5,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from nets import dev_frame
 
 from cardbot.cards import RANKS, SUITS
-from cardbot.sim.tabletop import random_camera, random_scene, render
 from cardbot.vision.face_read import default_face_path, face_crop, load_face_reader
 
 pytestmark = pytest.mark.skipif(not default_face_path().exists(), reason="no shipped face reader weights")
-
-
-def _frame(seed: int, layout: str):
-    cam = random_camera(seed)
-    r = render(random_scene(seed, layout=layout, camera=cam), cam, seed)
-    return r.image_bgr, [t for t in r.cards if t.visible_fraction >= 0.5 and not t.cut], \
-        np.linalg.inv(cam.homography_table_to_image())
 
 
 @pytest.mark.parametrize("backend", ["numpy", "torch"])
@@ -25,7 +18,7 @@ def test_faces_are_read_through_their_true_outlines(backend, monkeypatch):
     monkeypatch.setenv("CARDBOT_INFERENCE", backend)
     right = total = 0
     for seed, layout in ((900121, "grid"), (900092, "scatter"), (900110, "touching")):
-        img, truth, _ = _frame(seed, layout)
+        img, truth, _ = dev_frame(seed, layout)
         clear = [t for t in truth if t.visible_fraction >= 0.9]
         crops = np.stack([face_crop(img, t.corners_px, (63.0, 88.0)) for t in clear])
         # either end up: the detector's outlines do not know which end of a card is the top
@@ -38,7 +31,7 @@ def test_faces_are_read_through_their_true_outlines(backend, monkeypatch):
 
 
 def test_a_patch_of_table_is_no_card():
-    img, truth, _ = _frame(900121, "grid")
+    img, truth, _ = dev_frame(900121, "grid")
     c = np.asarray(truth[0].corners_px, np.float64)
     away = c - c.mean(0) + np.array([60.0, 60.0])  # a card-size patch in the frame's top-left corner
     assert not any(np.hypot(*(np.asarray(t.center_px) - away.mean(0))) < 80 for t in truth)
@@ -51,7 +44,7 @@ def test_the_detector_reads_the_small_blurred_cards_the_corners_cannot(seed, lay
     """Dev scenes where the corner reader alone left two cards unknown (small, blurred indexes)."""
     from cardbot.vision import detector
 
-    img, truth, h = _frame(seed, layout)
+    img, truth, h = dev_frame(seed, layout)
     want = sorted(t.code for t in truth)
     assert sorted(d.card for d in detector.detect(img, h)) == want
     monkeypatch.setattr(detector, "load_face_reader", lambda *a, **k: None)

@@ -5,18 +5,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from nets import dev_frame
 
-from cardbot.sim.tabletop import random_camera, random_scene, render
 from cardbot.vision.finder import default_finder_path, finder_proposals
 
 pytestmark = pytest.mark.skipif(not default_finder_path().exists(), reason="no shipped finder weights")
-
-
-def _frame(seed: int, layout: str):
-    cam = random_camera(seed)
-    r = render(random_scene(seed, layout=layout, camera=cam), cam, seed)
-    return r.image_bgr, [t for t in r.cards if t.visible_fraction >= 0.5 and not t.cut], \
-        np.linalg.inv(cam.homography_table_to_image())
 
 
 def _nearest(props, truth):
@@ -29,14 +22,14 @@ def _nearest(props, truth):
 def test_white_cards_on_a_white_table_are_marked(backend, monkeypatch):
     # dev scene 900028: a near-white cloth, the cards' borders 0 to 15 grey levels from it
     monkeypatch.setenv("CARDBOT_INFERENCE", backend)
-    img, truth, h = _frame(900028, "scatter")
+    img, truth, h = dev_frame(900028, "scatter")
     props = finder_proposals(img, h, (63.0, 88.0))
     assert max(_nearest(props, truth)) < 8.0
     assert len(props) <= len(truth) + 1
 
 
 def test_backends_agree():
-    img, _, h = _frame(900043, "overlap")
+    img, _, h = dev_frame(900043, "overlap")
     got = {}
     for backend in ("numpy", "torch"):
         with pytest.MonkeyPatch.context() as mp:
@@ -48,7 +41,7 @@ def test_backends_agree():
 
 
 def test_overlapping_cards_are_marked_at_their_centres():
-    img, truth, h = _frame(900043, "overlap")
+    img, truth, h = dev_frame(900043, "overlap")
     near = _nearest(finder_proposals(img, h, (63.0, 88.0)), truth)
     assert np.median(near) < 4.0 and max(near) < 10.0
 
@@ -57,7 +50,7 @@ def test_detector_finds_and_reads_white_cards_on_a_white_table():
     """Dev scene 900028: before the network the detector found 1 of its 5 cards."""
     from cardbot.vision.detector import detect
 
-    img, truth, h = _frame(900028, "scatter")
+    img, truth, h = dev_frame(900028, "scatter")
     dets = detect(img, h)
     assert sorted(d.card for d in dets) == sorted(t.code for t in truth)
     for d in dets:
@@ -69,7 +62,7 @@ def test_detector_finds_and_reads_white_cards_on_a_white_table():
 def test_without_the_network_the_detector_still_works(monkeypatch):
     from cardbot.vision.detector import detect
 
-    img, truth, h = _frame(900043, "overlap")
+    img, truth, h = dev_frame(900043, "overlap")
     monkeypatch.setattr("cardbot.vision.localise.finder_proposals", lambda *a, **k: None)
     dets = detect(img, h)
     assert len(dets) >= len(truth) - 3

@@ -9,6 +9,7 @@ import typer
 
 from ..errors import BadInput
 from .common import err, out
+from .finder_cmd import add_render_command
 
 
 def _log(line: str) -> None:
@@ -16,21 +17,8 @@ def _log(line: str) -> None:
 
 
 def add_data(data_app: typer.Typer) -> None:
-    @data_app.command("faces")
-    def faces_data(
-        out_dir: Annotated[Path, typer.Option("--out", help="Folder for the shards (shard-NNNNN.npz).")],
-        scenes: Annotated[int, typer.Option(help="Virtual tabletop scenes to render in all.")] = 3000,
-        shard: Annotated[int, typer.Option(help="Scenes per shard file.")] = 100,
-        worker: Annotated[int, typer.Option(help="This process renders the shards k with k % workers == worker.")] = 0,
-        workers: Annotated[int, typer.Option(help="Processes rendering the same folder at once.")] = 1,
-    ) -> None:
-        """Render card faces with their true rank and suit for `cardbot train faces` (resumable)."""
-        if scenes < 1 or shard < 1 or workers < 1 or not 0 <= worker < workers:
-            raise BadInput("--scenes, --shard and --workers must be >= 1 and --worker between 0 and --workers - 1")
-        from ..vision.train_face import render_shards
-
-        n = render_shards(out_dir, scenes, shard, worker, workers, log=_log)
-        out.print(f"wrote {n} shards to {out_dir}")
+    add_render_command(data_app, "faces", "Render card faces with their true rank and suit for `cardbot train faces` "
+                       "(resumable).", "train_face", 3000)
 
 
 def add_train(train_app: typer.Typer) -> None:

@@ -12,22 +12,31 @@ from .common import err, out
 
 
 def add_data(data_app: typer.Typer) -> None:
-    @data_app.command("finder")
-    def finder_data(
+    add_render_command(data_app, "finder", "Render frames with exact card positions for `cardbot train finder` "
+                       "(resumable).", "finder_data", 16000)
+
+
+def add_render_command(data_app: typer.Typer, name: str, doc: str, module: str, default_scenes: int) -> None:
+    """`cardbot data NAME`: render_shards of cardbot.vision.MODULE into a folder, split over workers."""
+
+    def render(
         out_dir: Annotated[Path, typer.Option("--out", help="Folder for the shards (shard-NNNNN.npz).")],
-        scenes: Annotated[int, typer.Option(help="Virtual tabletop scenes to render in all.")] = 16000,
+        scenes: Annotated[int, typer.Option(help="Virtual tabletop scenes to render in all.")] = default_scenes,
         shard: Annotated[int, typer.Option(help="Scenes per shard file.")] = 100,
         worker: Annotated[int, typer.Option(help="This process renders the shards k with k % workers == worker.")] = 0,
         workers: Annotated[int, typer.Option(help="Processes rendering the same folder at once.")] = 1,
     ) -> None:
-        """Render frames with exact card positions for `cardbot train finder` (resumable)."""
         if scenes < 1 or shard < 1 or workers < 1 or not 0 <= worker < workers:
             raise BadInput("--scenes, --shard and --workers must be >= 1 and --worker between 0 and --workers - 1")
-        from ..vision.finder_data import render_shards
+        import importlib
 
-        n = render_shards(out_dir, scenes, shard, worker, workers,
-                          log=lambda line: err.print(line, markup=False, highlight=False))
+        shards = importlib.import_module(f"cardbot.vision.{module}")
+        n = shards.render_shards(out_dir, scenes, shard, worker, workers,
+                                 log=lambda line: err.print(line, markup=False, highlight=False))
         out.print(f"wrote {n} shards to {out_dir}")
+
+    render.__doc__ = doc
+    data_app.command(name)(render)
 
 
 def add_train(train_app: typer.Typer) -> None:

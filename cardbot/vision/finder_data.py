@@ -83,18 +83,21 @@ def load_shards(folder: Path) -> tuple[np.ndarray, list[np.ndarray]]:
     return np.concatenate(images), cards
 
 
-def render_shards(out: Path, scenes: int, shard: int = 100, worker: int = 0, workers: int = 1, log=print) -> int:
+def render_shards(out: Path, scenes: int, shard: int = 100, worker: int = 0, workers: int = 1, log=print,
+                  write=None, seed_base: int = SEED_BASE) -> int:
     """Render training scenes 0..scenes-1 into shards of `shard` scenes; this process takes the
     shards k with k % workers == worker (run several at once), skipping those already written
-    (so a stopped run resumes). Returns the number of shards written."""
+    (so a stopped run resumes). write(path, seeds) writes one shard (default: the finder's
+    write_shard). Returns the number of shards written."""
+    write = write or write_shard
     out.mkdir(parents=True, exist_ok=True)
     t0, done = time.time(), 0
     for k in range(worker, (scenes + shard - 1) // shard, workers):
         path = out / f"shard-{k:05d}.npz"
         if path.exists():
             continue
-        lo = SEED_BASE + k * shard
-        write_shard(path, range(lo, min(lo + shard, SEED_BASE + scenes)))
+        lo = seed_base + k * shard
+        write(path, range(lo, min(lo + shard, seed_base + scenes)))
         done += 1
         log(f"{path.name} {time.time() - t0:.0f} s")
     return done

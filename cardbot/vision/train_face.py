@@ -28,6 +28,7 @@ import numpy as np
 
 from ..cards import RANKS, SUITS
 from .face_read import FACE_H_PX, FACE_W_PX, VIEW, face_crop
+from .train_common import optimiser, resume_from
 
 SEED_BASE = 3_000_000
 MIN_VISIBLE = 0.8
@@ -68,24 +69,21 @@ def scene_crops(seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return (np.stack(crops) if crops else empty, np.array(ranks, np.int64), np.array(suits, np.int64))
 
 
+def write_shard(path: Path, seeds: range) -> None:
+    """Render `seeds` into one .npz of crops (N, FACE_H_PX, FACE_W_PX, 3), ranks (N,), suits (N,)."""
+    parts = [scene_crops(s) for s in seeds]
+    tmp = path.with_suffix(".tmp.npz")
+    np.savez_compressed(tmp, crops=np.concatenate([p[0] for p in parts]),
+                        ranks=np.concatenate([p[1] for p in parts]), suits=np.concatenate([p[2] for p in parts]))
+    tmp.replace(path)
+
+
 def render_shards(out: Path, scenes: int, shard: int = 100, worker: int = 0, workers: int = 1, log=print) -> int:
-    """Render scenes 0..scenes-1 into shard-NNNNN.npz files of `shard` scenes; this process
-    takes the shards k with k % workers == worker and skips those already written."""
-    out.mkdir(parents=True, exist_ok=True)
-    t0, done = time.time(), 0
-    for k in range(worker, (scenes + shard - 1) // shard, workers):
-        path = out / f"shard-{k:05d}.npz"
-        if path.exists():
-            continue
-        lo = SEED_BASE + k * shard
-        parts = [scene_crops(s) for s in range(lo, min(lo + shard, SEED_BASE + scenes))]
-        tmp = path.with_suffix(".tmp.npz")
-        np.savez_compressed(tmp, crops=np.concatenate([p[0] for p in parts]),
-                            ranks=np.concatenate([p[1] for p in parts]), suits=np.concatenate([p[2] for p in parts]))
-        tmp.replace(path)
-        done += 1
-        log(f"{path.name} {time.time() - t0:.0f} s")
-    return done
+    """Render scenes 0..scenes-1 into shard-NNNNN.npz files of `shard` scenes, resumably and
+    split over workers like the finder's renders (finder_data.render_shards)."""
+    from .finder_data import render_shards as resumable
+
+    return resumable(out, scenes, shard, worker, workers, log, write=write_shard, seed_base=SEED_BASE)
 
 
 def load_shards(folder: Path) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
@@ -166,19 +164,12 @@ def train(data: Path, out: Path, config: TrainConfig, resume: bool = False, log=
     ranks = np.concatenate([s[1] for s in shards[:-1]])
     suits = np.concatenate([s[2] for s in shards[:-1]])
     model = IndexNet(IndexNetConfig(crop_w_px=FACE_W_PX, crop_h_px=FACE_H_PX))
-    opt = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     steps = max(1, len(crops) // config.batch)
-    total = config.epochs * steps
-    sched = torch.optim.lr_scheduler.LambdaLR(
-        opt, lambda s: min(1.0, (s + 1) / 100) * 0.5 * (1 + math.cos(math.pi * min(s, total) / total)))
+    opt, sched = optimiser(model, config.lr, config.weight_decay, config.epochs * steps, warmup_steps=100)
     start, best, seconds = 0, -1.0, 0.0
     last = out.with_suffix(".last.pt")
     if resume and last.exists():
-        ck = torch.load(str(last), map_location="cpu", weights_only=True)
-        model.load_state_dict(ck["state_dict"])
-        opt.load_state_dict(ck["optimizer"])
-        sched.load_state_dict(ck["scheduler"])
-        start, best, seconds = ck["epoch"], ck["best"], ck["seconds"]
+        start, best, seconds = resume_from(last, model, opt, sched)
     model.train()
     for epoch in range(start, config.epochs):
         rng = np.random.default_rng(config.seed * 1000 + epoch)

@@ -21,6 +21,7 @@ import torch
 from .finder_data import load_shards
 from .finder_maps import SIZE_UNIT_PX, STRIDE, decode
 from .finder_net import FinderConfig, FinderNet
+from .train_common import optimiser, resume_from
 
 MIN_VISIBLE = 0.5  # cards at least this visible must be found (the benchmark's rule)
 
@@ -160,19 +161,12 @@ def train(data: Path, out: Path, config: TrainConfig, resume: bool = False, log=
     val = (images[-config.val_images:], cards[-config.val_images:])
     images, cards = images[:-config.val_images], cards[:-config.val_images]
     net = FinderNet(FinderConfig(width=config.width))
-    opt = torch.optim.AdamW(net.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     steps_per_epoch = len(images) // config.batch
-    total = config.epochs * steps_per_epoch
-    sched = torch.optim.lr_scheduler.LambdaLR(
-        opt, lambda s: min(1.0, (s + 1) / 200) * 0.5 * (1 + math.cos(math.pi * min(s, total) / total)))
+    opt, sched = optimiser(net, config.lr, config.weight_decay, config.epochs * steps_per_epoch, warmup_steps=200)
     start, best, seconds = 0, -1.0, 0.0
     last = out.with_suffix(".last.pt")
     if resume and last.exists():
-        ck = torch.load(str(last), map_location="cpu", weights_only=True)
-        net.load_state_dict(ck["state_dict"])
-        opt.load_state_dict(ck["optimizer"])
-        sched.load_state_dict(ck["scheduler"])
-        start, best, seconds = ck["epoch"], ck["best"], ck["seconds"]
+        start, best, seconds = resume_from(last, net, opt, sched)
         rng = np.random.default_rng(config.seed + start)
     net.train()
     for epoch in range(start, config.epochs):
