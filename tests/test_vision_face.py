@@ -95,9 +95,17 @@ def test_a_face_sure_of_itself_does_not_overrule_a_clearly_read_suit():
 
 
 def test_a_missing_or_wrong_weights_file(tmp_path):
+    from cardbot.vision.identify import Identifier
+
     assert load_face_reader(tmp_path / "none.pt") is None
-    with pytest.raises(IdentifierWeightsError, match="not card-face weights"):
-        FaceReader(default_face_path().parent / "card-identifier.pt")
+    with pytest.raises(IdentifierWeightsError, match="not found"):
+        FaceReader(tmp_path / "none.pt")
+    for backend in ("numpy", "torch"):  # each reader refuses the other's weights
+        with pytest.raises(IdentifierWeightsError, match="index-reader weights, not the face reader's"):
+            FaceReader(default_face_path().parent / "card-identifier.pt", backend)
+        if default_face_path().exists():
+            with pytest.raises(IdentifierWeightsError, match="face-reader weights, not the index reader's"):
+                Identifier(default_face_path(), backend)
 
 
 def test_renders_train_into_a_reader_that_loads_and_resumes(tmp_path):

@@ -49,10 +49,14 @@ class FaceReader:
         from .identify import Identifier
 
         path = Path(weights_path)
-        self.net = Identifier(path, backend)  # the same network type, read the same way
-        if self.net.meta.get("view") != VIEW:
-            raise IdentifierWeightsError(f"{path} is not card-face weights (an index reader's?); train them "
-                                         "with `cardbot train faces`")
+        if not path.is_file():
+            raise IdentifierWeightsError(f"card-face weights not found at {path}; train them with "
+                                         "`cardbot train faces` or pass the right path")
+        try:
+            self.net = Identifier(path, backend, view=VIEW)  # the same network type, read the same way
+        except IdentifierWeightsError as e:
+            raise IdentifierWeightsError(f"card-face weights at {path} are not usable ({e}); train them with "
+                                         "`cardbot train faces`") from None
         self.path = path
 
     def probabilities(self, crops_bgr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -86,8 +86,15 @@ class Identifier:
     faster convolutions pay for its import, on torch: `backend` "numpy", "torch" or "auto" (the
     CARDBOT_INFERENCE environment variable, else numpy)."""
 
-    def __init__(self, weights_path: str | Path = DEFAULT_WEIGHTS, backend: str = "auto"):
-        path = Path(weights_path)
+    def __init__(self, weights_path: str | Path = DEFAULT_WEIGHTS, backend: str = "auto", view: str = "index"):
+        """view: what the checkpoint must read (its meta "view"; index readers before the face
+        reader say nothing): "index" for corner crops, "face" for face_read.FaceReader."""
+        self._init(Path(weights_path), backend)
+        if self.meta.get("view", "index") != view:
+            raise IdentifierWeightsError(f"{weights_path} holds {self.meta.get('view', 'index')}-reader weights, "
+                                         f"not the {view} reader's; pass the right file")
+
+    def _init(self, path: Path, backend: str) -> None:
         if not path.is_file():
             raise IdentifierWeightsError(
                 f"card-identifier weights not found at {path}; train them with "
