@@ -12,6 +12,7 @@ def optimiser(net, lr: float, weight_decay: float, total_steps: int, warmup_step
     import torch
 
     opt = torch.optim.AdamW(net.parameters(), lr=lr, weight_decay=weight_decay)
+    total_steps, warmup_steps = max(1, total_steps), max(1, warmup_steps)
 
     def factor(step: int) -> float:
         return min(1.0, (step + 1) / warmup_steps) * 0.5 * (1 + math.cos(math.pi * min(step, total_steps) / total_steps))
