@@ -85,7 +85,7 @@ def test_the_face_decides_where_the_corners_are_unsure():
 
 
 def test_a_face_sure_of_itself_does_not_overrule_a_clearly_read_suit():
-    """A real deck's diamonds read as hearts by the face network at 0.9999: the floor keeps the
+    """A real deck's diamonds read as hearts by the face network at 1.00: the floor keeps the
     corners' clear reading of the suit."""
     from cardbot.vision.detector import FACE_WEIGHT
 

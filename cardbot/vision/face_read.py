@@ -70,8 +70,9 @@ def joined_reading(corner: CardReading, face_rank: np.ndarray, face_suit: np.nda
     product, the face's raised to `weight` and counted only as far as it sees a card.
 
     The face's probabilities are mixed with `floor` of a uniform guess first: the network is
-    overconfident on decks unlike the renders (a real deck's diamonds read as hearts at 0.9999),
-    so it may overrule corners that are unsure, never corners that read the index clearly.
+    overconfident on decks unlike the renders (a real deck's diamonds read as hearts at 1.00).
+    With the floor 0.1 it changes the odds between two suits by at most (0.925 / 0.025) ** weight
+    (about 1400 at weight 2), so a corner that reads its suit at 0.999 keeps it.
     """
     seen = float(min(1.0 - face_rank[-1], 1.0 - face_suit[-1]))
     fr = face_rank[:-1] / max(face_rank[:-1].sum(), 1e-9)
