@@ -8,12 +8,7 @@ from typing import Annotated
 import typer
 
 from ..errors import BadInput
-from .common import err, out
-from .finder_cmd import add_render_command
-
-
-def _log(line: str) -> None:
-    err.print(line, markup=False, highlight=False)
+from .finder_cmd import add_render_command, train_on_shards
 
 
 def add_data(data_app: typer.Typer) -> None:
@@ -39,16 +34,7 @@ def add_train(train_app: typer.Typer) -> None:
         """Train the whole-face reader; the last shard is its validation."""
         if epochs < 1 or batch < 1 or threads < 1 or lr <= 0 or not 0 <= shift_px <= 10:
             raise BadInput("--epochs, --batch and --threads must be >= 1, --lr > 0 and --shift-px between 0 and 10")
-        if not data.is_dir() or not any(data.glob("shard-*.npz")):
-            raise BadInput(f"--data {data} holds no shards; write them with `cardbot data faces --out {data}`")
-        if out_path.suffix != ".pt":
-            raise BadInput(f"--out {out_path} should end in .pt (a torch checkpoint)")
         from ..vision.train_face import TrainConfig, train
 
         config = TrainConfig(epochs=epochs, batch=batch, lr=lr, seed=seed, threads=threads, shift_px=shift_px)
-        out_path.parent.mkdir(parents=True, exist_ok=True)
-        try:
-            result = train(data, out_path, config, resume=resume, log=_log)
-        except ValueError as e:
-            raise BadInput(str(e)) from None
-        out.print(f"wrote {out_path}: {result}")
+        train_on_shards(data, out_path, "faces", lambda log: train(data, out_path, config, resume=resume, log=log))

@@ -56,17 +56,22 @@ def add_train(train_app: typer.Typer) -> None:
         """Train the card finder network; the last 200 frames are its validation."""
         if epochs < 1 or batch < 1 or width < 4 or threads < 1 or lr <= 0:
             raise BadInput("--epochs, --batch and --threads must be >= 1, --width >= 4 and --lr > 0")
-        if not data.is_dir() or not any(data.glob("shard-*.npz")):
-            raise BadInput(f"--data {data} holds no shards; write them with `cardbot data finder --out {data}`")
-        if out_path.suffix != ".pt":
-            raise BadInput(f"--out {out_path} should end in .pt (a torch checkpoint)")
         from ..vision.train_finder import TrainConfig, train
 
         config = TrainConfig(epochs=epochs, batch=batch, lr=lr, width=width, seed=seed, threads=threads)
-        out_path.parent.mkdir(parents=True, exist_ok=True)
-        try:
-            result = train(data, out_path, config, resume=resume,
-                           log=lambda line: err.print(line, markup=False, highlight=False))
-        except ValueError as e:
-            raise BadInput(str(e)) from None
-        out.print(f"wrote {out_path}: {result}")
+        train_on_shards(data, out_path, "finder", lambda log: train(data, out_path, config, resume=resume, log=log))
+
+
+def train_on_shards(data: Path, out_path: Path, name: str, run) -> None:
+    """Check a `cardbot train NAME` command's shard folder and output path, then run(log) the
+    training; its ValueErrors (too little data) become one clear line."""
+    if not data.is_dir() or not any(data.glob("shard-*.npz")):
+        raise BadInput(f"--data {data} holds no shards; write them with `cardbot data {name} --out {data}`")
+    if out_path.suffix != ".pt":
+        raise BadInput(f"--out {out_path} should end in .pt (a torch checkpoint)")
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        result = run(lambda line: err.print(line, markup=False, highlight=False))
+    except ValueError as e:
+        raise BadInput(str(e)) from None
+    out.print(f"wrote {out_path}: {result}")

@@ -18,10 +18,9 @@ import cv2
 import numpy as np
 
 from .. import inference
-from ..cards import RANKS, SUITS, UNKNOWN
 from ..paths import weights_dir
 from .errors import IdentifierWeightsError
-from .identify import CardReading, card_to_image
+from .identify import CardReading, card_to_image, reading_of
 
 FACE_W_PX, FACE_H_PX = 48, 64  # the upright face (about 0.75 px per mm of a 63 x 88 mm card)
 SUPERSAMPLE = 2  # warp at twice the size, then average down: no aliasing from sharp frames
@@ -82,11 +81,7 @@ def joined_reading(corner: CardReading, face_rank: np.ndarray, face_suit: np.nda
     # where the corners saw no index their probabilities are nearly flat and the face decides
     r = corner.rank_probs * fr ** w
     s = corner.suit_probs * fs ** w
-    r, s = r / max(r.sum(), 1e-12), s / max(s.sum(), 1e-12)
-    ri, si = int(np.argmax(r)), int(np.argmax(s))
-    confidence = float(r[ri] * s[si] * min(1.0, max(corner.index_seen, seen) / 0.8))
-    card = RANKS[ri] + SUITS[si] if confidence >= min_confidence else UNKNOWN
-    return CardReading(card, confidence, r, s, max(corner.index_seen, seen))
+    return reading_of(r / max(r.sum(), 1e-12), s / max(s.sum(), 1e-12), max(corner.index_seen, seen), min_confidence)
 
 
 def default_face_path() -> Path:

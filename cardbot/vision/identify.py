@@ -170,10 +170,18 @@ def pool_reading(rank_p: np.ndarray, suit_p: np.ndarray, min_confidence: float) 
         agree = float(np.min(rn[:, ri] * sn[:, si])) ** 0.25
     else:
         agree = 1.0
-    index_seen = float(seen.max()) if len(seen) else 0.0
-    confidence = float(r[ri] * s[si] * agree * min(1.0, index_seen / 0.8))
+    return reading_of(r, s, float(seen.max()) if len(seen) else 0.0, min_confidence, agree)
+
+
+def reading_of(rank_p: np.ndarray, suit_p: np.ndarray, index_seen: float, min_confidence: float,
+               agree: float = 1.0) -> CardReading:
+    """The reading of normalised rank (13,) and suit (4,) probabilities: the likeliest card, as
+    sure as its rank and suit times agree, and less where an index was hardly seen (below 0.8);
+    unknown below min_confidence."""
+    ri, si = int(np.argmax(rank_p)), int(np.argmax(suit_p))
+    confidence = float(rank_p[ri] * suit_p[si] * agree * min(1.0, index_seen / 0.8))
     card = RANKS[ri] + SUITS[si] if confidence >= min_confidence else UNKNOWN
-    return CardReading(card, confidence, r, s, index_seen)
+    return CardReading(card, confidence, rank_p, suit_p, index_seen)
 
 
 def load_identifier(weights_path: str = str(DEFAULT_WEIGHTS)) -> Identifier:

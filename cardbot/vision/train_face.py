@@ -29,11 +29,12 @@ import numpy as np
 from ..cards import RANKS, SUITS
 from .face_read import FACE_H_PX, FACE_W_PX, VIEW, face_crop
 from .train_common import optimiser, resume_from
+from .train_identifier import NONE, evaluate
 
 SEED_BASE = 3_000_000
 MIN_VISIBLE = 0.8
 JITTER_SHARE = 0.012  # corner jitter, of the short side (the localiser's outlines are mostly within 1 px)
-NONE_RANK, NONE_SUIT = len(RANKS), len(SUITS)
+NONE_RANK, NONE_SUIT = NONE, len(SUITS)  # the index reader's "none" labels
 
 
 def scene_crops(seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -127,27 +128,6 @@ def _augment(crops: np.ndarray, rng: np.random.Generator, shift_px: float = 0.0)
     return np.clip(x * gain + rng.normal(0, 2.0, x.shape), 0, 255).astype(np.uint8)
 
 
-def evaluate(model, crops: np.ndarray, ranks: np.ndarray, suits: np.ndarray) -> dict:
-    import torch
-
-    from .index_net import normalise_crops
-
-    model.eval()
-    pr, ps = [], []
-    with torch.inference_mode():
-        for k in range(0, len(crops), 512):
-            rl, sl = model(normalise_crops(torch.from_numpy(crops[k:k + 512])))
-            pr.append(rl.argmax(1).numpy())
-            ps.append(sl.argmax(1).numpy())
-    model.train()
-    pr, ps = np.concatenate(pr), np.concatenate(ps)
-    card = ranks != NONE_RANK
-    right = (pr == ranks) & (ps == suits)
-    return {"card_acc": round(float(right[card].mean()), 4), "suit_acc": round(float((ps == suits)[card].mean()), 4),
-            "none_acc": round(float((pr[~card] == NONE_RANK).mean()), 4) if (~card).any() else None,
-            "crops": int(len(crops))}
-
-
 def train(data: Path, out: Path, config: TrainConfig, resume: bool = False, log=print) -> dict:
     import torch
 
@@ -186,15 +166,16 @@ def train(data: Path, out: Path, config: TrainConfig, resume: bool = False, log=
             opt.step()
             sched.step()
             run += float(loss.detach()) / steps
-        metrics = evaluate(model, *val)
+        metrics = evaluate(model, val)  # "index_card_acc": over the crops that show a card
+        model.train()
         seconds += time.time() - t0
         meta = {"view": VIEW, "epoch": epoch + 1, "train_config": dataclasses.asdict(config), "val_metrics": metrics,
                 "train_seconds": round(seconds), "train_crops": int(len(crops)),
                 "data": f"virtual tabletop renders, seeds {SEED_BASE}.. (cardbot.vision.train_face)",
                 "code_hash": hashlib.sha256(Path(__file__).read_bytes()).hexdigest()[:16]}
         ck = checkpoint_dict(model, meta)
-        if metrics["card_acc"] > best:
-            best = metrics["card_acc"]
+        if metrics["index_card_acc"] > best:
+            best = metrics["index_card_acc"]
             torch.save(ck, str(out))
         torch.save({**ck, "optimizer": opt.state_dict(), "scheduler": sched.state_dict(), "best": best,
                     "epoch": epoch + 1, "seconds": seconds}, str(last))

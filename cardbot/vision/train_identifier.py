@@ -303,9 +303,13 @@ def evaluate(model, val: tuple) -> dict:
 
     crops, ranks, suits = val
     model.eval()
+    pr, ps = [], []
     with torch.inference_mode():
-        rl, sl = model(normalise_crops(torch.from_numpy(crops)))
-    pr, ps = rl.argmax(1).numpy(), sl.argmax(1).numpy()
+        for k in range(0, len(crops), 512):  # in pieces: a big validation set would fill the memory
+            rl, sl = model(normalise_crops(torch.from_numpy(crops[k:k + 512])))
+            pr.append(rl.argmax(1).numpy())
+            ps.append(sl.argmax(1).numpy())
+    pr, ps = np.concatenate(pr), np.concatenate(ps)
     has = ranks != NONE
     return {"card_acc": round(float(np.mean((pr == ranks) & (ps == suits))[()]), 4),
             "index_card_acc": round(float(np.mean(((pr == ranks) & (ps == suits))[has])), 4),
