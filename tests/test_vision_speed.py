@@ -75,18 +75,50 @@ def test_contour_areas_are_opencvs(seed):
     assert contour_areas([]).shape == (0,)
 
 
+def _contour_rule(mask: np.ndarray, top: float | None) -> np.ndarray:
+    """The holes' contours (those with a parent in OpenCV's two-level hierarchy), of area in
+    (0, top], drawn filled together."""
+    contours, hier = cv2.findContours(mask, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
+    want = mask.copy()
+    limit = np.inf if top is None else top
+    keep = [c for c, hh in zip(contours, hier[0]) if hh[3] >= 0 and limit >= cv2.contourArea(c) > 0]
+    cv2.drawContours(want, keep, -1, 255, thickness=cv2.FILLED)
+    return want
+
+
+def _card_in_a_hole(pip: bool, speck: bool) -> np.ndarray:
+    """(200, 300) uint8 0/255: a pale table with a dark hole, a card lying in it (with a dark
+    pip, and a bright speck in the pip), and a card with pips outside."""
+    mask = np.full((200, 300), 255, np.uint8)
+    cv2.rectangle(mask, (20, 20), (170, 180), 0, -1)  # the dark hole in the table
+    cv2.rectangle(mask, (50, 50), (110, 140), 255, -1)  # a card lying in it
+    if pip:
+        cv2.circle(mask, (80, 95), 12, 0, -1)
+        if speck:
+            cv2.circle(mask, (80, 95), 3, 255, -1)
+    cv2.rectangle(mask, (200, 40), (280, 150), 0, 2)  # a card outside: its shadow ring ...
+    cv2.circle(mask, (240, 95), 9, 0, -1)  # ... and a pip
+    return mask
+
+
 @pytest.mark.parametrize("seed", range(4))
 def test_hole_filling_matches_the_per_contour_rule(seed):
     mask = _speckled_mask(seed)
-    contours, hier = cv2.findContours(mask, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
-    for top in (None, 40.0):
-        want = mask.copy()
-        limit = np.inf if top is None else top
-        keep = [c for c, hh in zip(contours, hier[0]) if hh[3] >= 0 and limit >= cv2.contourArea(c) > 0]
-        cv2.drawContours(want, keep, -1, 255, thickness=cv2.FILLED)
-        got = fill_holes(mask, 0.0, top)
-        assert np.array_equal(got, want)
-    assert not np.array_equal(fill_holes(mask, 0.0, None), mask)  # there were holes to fill
+    for top in (None, 40.0, 5000.0):
+        assert np.array_equal(fill_holes(mask, top), _contour_rule(mask, top)), top
+    assert not np.array_equal(fill_holes(mask, None), mask)  # there were holes to fill
+
+
+@pytest.mark.parametrize("pip,speck", [(False, False), (True, False), (True, True)])
+@pytest.mark.parametrize("top", [None, 100.0, 3000.0, 20000.0])
+def test_hole_filling_keeps_the_contour_rule_where_holes_nest(pip, speck, top):
+    # a card lying in a hole (the flood alone would fill its pip; the contours leave it dark),
+    # holes larger than the limit, and a bright speck inside a pip inside the card
+    mask = _card_in_a_hole(pip, speck)
+    got = fill_holes(mask, top)
+    assert np.array_equal(got, _contour_rule(mask, top))
+    if pip and top is None:
+        assert got[95, 80 + 8] == 0  # the pip of the card in the filled hole stays dark
 
 
 @pytest.mark.parametrize("thr", [0.0, 37.5, 101.3, 180.0, 254.6, 255.0])

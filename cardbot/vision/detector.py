@@ -20,6 +20,7 @@ import numpy as np
 from ..cards import UNKNOWN
 from ..errors import BadInput, CardbotError
 from .errors import check_bgr_image
+from . import second_core
 from .face_read import face_crop, joined_reading, load_face_reader
 from .identify import CORNERS, Identifier, corner_crops, load_identifier, pool_reading
 from .localise import CardQuad, find_card_quads
@@ -397,13 +398,27 @@ def _read(ident: Identifier, crops: list[np.ndarray], min_confidence: float, kee
     with keep_probs, also each card's (rank (K, 14), suit (K, 5)) probabilities."""
     if not crops:
         return ([], []) if keep_probs else []
-    rank_p, suit_p = ident.probabilities(np.concatenate(crops))
+    rank_p, suit_p = _probabilities(ident, np.concatenate(crops))
     out, probs, k = [], [], 0
     for c in crops:
         probs.append((rank_p[k:k + len(c)], suit_p[k:k + len(c)]))
         out.append(_pool(*probs[-1], min_confidence))
         k += len(c)
     return (out, probs) if keep_probs else out
+
+
+SPLIT_CROPS = 4  # from this many crops, half are read on the second core (paired timing: less time from 4)
+
+
+def _probabilities(ident: Identifier, crops: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """ident.probabilities(crops), the first half read on the detector's second core."""
+    half = len(crops) // 2
+    first = second_core.submit(ident.probabilities, crops[:half]) if len(crops) >= SPLIT_CROPS else None
+    if first is None:
+        return ident.probabilities(crops)
+    rank_b, suit_b = ident.probabilities(crops[half:])
+    rank_a, suit_a = first.result()
+    return np.concatenate([rank_a, rank_b]), np.concatenate([suit_a, suit_b])
 
 
 def _pool(rank_p: np.ndarray, suit_p: np.ndarray, min_confidence: float):

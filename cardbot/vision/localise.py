@@ -21,10 +21,12 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from concurrent.futures import Future
 
 import cv2
 import numpy as np
 
+from . import second_core
 from .court_candidates import court_candidates
 from .finder import finder_proposals
 from .line_hypotheses import line_proposals, overlaps
@@ -88,6 +90,10 @@ def find_card_quads(image_bgr: np.ndarray, h_img_to_table: np.ndarray | None = N
     small = cv2.resize(image_bgr, (round(w * scale), round(h * scale)), interpolation=cv2.INTER_AREA) \
         if scale < 1 else image_bgr
     sh, sw = small.shape[:2]
+    # the finder network needs only the working copy: it runs on the other core while the
+    # region stages below run on this one (its convolutions and OpenCV's calls release the GIL)
+    marked = second_core.submit(finder_proposals, small, h_img_to_table, card_size_mm, scale) \
+        if h_img_to_table is not None else None
     lab = light_chroma(small)  # (sh, sw, 2)
     cast = white_cast(lab)
     blur = grey_blur_of(lab)
@@ -132,10 +138,11 @@ def find_card_quads(image_bgr: np.ndarray, h_img_to_table: np.ndarray | None = N
     quads = _dedupe(refined, merge_near=True)
     if h_img_to_table is None:
         return _similar_sizes(quads)
-    return _line_cards(quads, gray, ctx, thorough)
+    return _line_cards(quads, gray, ctx, thorough, marked)
 
 
-def _line_cards(found: list[CardQuad], gray: np.ndarray, ctx: FrameContext, thorough: bool) -> list[CardQuad]:
+def _line_cards(found: list[CardQuad], gray: np.ndarray, ctx: FrameContext, thorough: bool,
+                marked_future: Future | None = None) -> list[CardQuad]:
     """found plus the cards the regions missed (merged with touching or overlapping
     neighbours), proposed along straight edges with the known card size and by the finder
     network (and, if thorough, voted for by edges anywhere: rect_votes.py), refined like the
@@ -144,7 +151,8 @@ def _line_cards(found: list[CardQuad], gray: np.ndarray, ctx: FrameContext, thor
     edges, or that the network is sure of, replaces it."""
     w, h = ctx.full_size
     # the cards the finder network marks (finder.py; None when its weights are not installed)
-    marked = finder_proposals(ctx.small_bgr, ctx.h_img_to_table, ctx.card_size_mm, ctx.scale)
+    marked = marked_future.result() if marked_future is not None else \
+        finder_proposals(ctx.small_bgr, ctx.h_img_to_table, ctx.card_size_mm, ctx.scale)
     nets = [CardQuad(order_clockwise(quad), 0.9, touches_border(quad, w, h, 1.0), 0.0, "net", score)
             for quad, score in marked or []]
     # an outline on half its sides or fewer (rebuilt from a corner, a cell of a touching group,

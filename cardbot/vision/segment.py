@@ -98,24 +98,48 @@ def _above_local(score: np.ndarray, local: np.ndarray, thr: float) -> np.ndarray
     return cv2.compare(score, cv2.LUT(local, least.astype(np.uint8)), cv2.CMP_GE)
 
 
-def fill_holes(mask: np.ndarray, min_thickness: float = 1.5, max_area: float | None = None) -> np.ndarray:
-    """Fill enclosed dark holes (pips, court pictures) thicker than min_thickness px on average
-    (the shadow line or gap between two touching cards is thin and may bend round a corner),
-    and no larger than max_area px (a dark table ringed by pale surroundings is no card's hole)."""
+def fill_holes(mask: np.ndarray, max_area: float | None = None) -> np.ndarray:
+    """The mask (h, w) uint8 0/255 with its enclosed dark holes (pips, court pictures) filled,
+    each no larger than max_area px (a dark table ringed by pale surroundings is no card's hole).
+
+    The rule is OpenCV's contour hierarchy's, the one every threshold here was chosen with: the
+    holes' contours drawn filled together, so a pip of a card lying in a hole stays dark. Where
+    no bright island lies in a hole (most frames), that is every hole, found by flooding the
+    dark from the frame's edge (4-connected, as the holes of 8-connected regions are) in one
+    pass, where tracing a contour round every speck of table texture costs several times more.
+    """
+    padded = cv2.copyMakeBorder(mask, 1, 1, 1, 1, cv2.BORDER_CONSTANT, value=0)
+    outside = padded.copy()
+    cv2.floodFill(outside, None, (0, 0), 255, flags=4)  # 255: the mask and the dark reaching the edge
+    holes = cv2.bitwise_not(outside)  # 255 in the holes
+    if _fills_like_contours(outside, holes, max_area):
+        return mask | holes[1:-1, 1:-1]
     contours, hier = cv2.findContours(mask, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
     filled = mask.copy()
     if hier is None:
         return filled
-    hole_idx = np.flatnonzero(hier[0][:, 3] >= 0)  # contours with a parent are holes
-    holes = [contours[i] for i in hole_idx]
+    inner = [contours[i] for i in np.flatnonzero(hier[0][:, 3] >= 0)]  # contours with a parent
+    areas = contour_areas(inner)
     top = np.inf if max_area is None else max_area
-    if min_thickness > 0:
-        keep = [c for c in holes if top >= cv2.contourArea(c) > min_thickness * cv2.arcLength(c, True)]  # 2A/P > 2t
-    else:  # every hole with an inside (the same test without the perimeter), all areas at once
-        areas = contour_areas(holes)
-        keep = [holes[i] for i in np.flatnonzero((areas > 0) & (areas <= top))]
-    cv2.drawContours(filled, keep, -1, 255, thickness=cv2.FILLED)
+    cv2.drawContours(filled, [inner[i] for i in np.flatnonzero((areas > 0) & (areas <= top))], -1, 255,
+                     thickness=cv2.FILLED)
     return filled
+
+
+def _fills_like_contours(outside: np.ndarray, holes: np.ndarray, max_area: float | None) -> bool:
+    """Whether filling every hole is what the contours would fill: no hole lies in a bright
+    island that is itself in a hole (its contour, drawn with the outer hole's, would cancel),
+    and every hole's contour area is within max_area. outside: 255 on the mask and the dark
+    reaching the edge (padded by one pixel), holes: 255 elsewhere; outside is overwritten."""
+    cv2.floodFill(outside, None, (0, 0), 128, flags=8)  # the dark outside and the regions touching it
+    islands = cv2.compare(outside, 255, cv2.CMP_EQ)  # the regions left lie in holes
+    if cv2.countNonZero(islands):
+        cv2.floodFill(islands, None, (0, 0), 255, flags=4)
+        if cv2.countNonZero(islands) < islands.size:  # some dark lies enclosed in an island
+            return False
+    # a hole's contour runs through the mask pixels round it, so its area is at most the hole
+    # dilated by one pixel: when all of those are within max_area, each hole is
+    return max_area is None or cv2.countNonZero(cv2.dilate(holes, np.ones((3, 3), np.uint8))) <= max_area
 
 
 def region_masks(lab: np.ndarray, cast: float | None = None, grey_blur: np.ndarray | None = None) -> tuple:
@@ -134,14 +158,14 @@ def region_masks(lab: np.ndarray, cast: float | None = None, grey_blur: np.ndarr
     biggest = MAX_HOLE_FRAC * face.shape[0] * face.shape[1]
     edges = cv2.Canny(grey_blur if grey_blur is not None else grey_blur_of(lab), 12, 36, L2gradient=True)
     kernel = np.ones((3, 3), np.uint8)
-    filled = fill_holes(face, 0.0, biggest)
+    filled = fill_holes(face, biggest)
     holes = cv2.dilate(filled & ~face, kernel)
     outer_edges = edges & ~holes  # card borders and seams, not pips or court pictures
     # one Hough pass per frame: the seam segments serve every mask below
     seams = _seam_segments(outer_edges & cv2.erode(filled, kernel), edges.shape)
     out = _cut_masks(face, filled, edges | seams, outer_edges | seams, biggest)
     if strict is not None:
-        strict_filled = fill_holes(strict, 0.0, biggest)
+        strict_filled = fill_holes(strict, biggest)
         strict_holes = cv2.dilate(strict_filled & ~strict, kernel)
         out += _cut_masks(strict, strict_filled, edges | seams, (edges & ~strict_holes) | seams, biggest)[1:]
     return face, filled, out
@@ -155,7 +179,7 @@ def _cut_masks(face: np.ndarray, filled: np.ndarray, cuts: np.ndarray, outer_cut
     # and small breaks closed, so the frame line and the glyphs near the border cannot cut the
     # thin white margin apart (touching cards this merges are split again by size or shape)
     court = filled & ~cv2.dilate(outer_cuts, kernel)
-    court = fill_holes(cv2.morphologyEx(court, cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8)), 0.0, max_hole)
+    court = fill_holes(cv2.morphologyEx(court, cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8)), max_hole)
     return [cv2.morphologyEx(m, cv2.MORPH_OPEN, kernel) for m in (plain, court)]
 
 

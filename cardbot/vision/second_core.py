@@ -1,0 +1,46 @@
+"""One helper thread for the detector, so that a frame uses a second core.
+
+The finder network's convolutions, the index reader's and most OpenCV calls release Python's
+GIL, so work handed to this thread runs beside the region stages on the caller's thread:
+about a sixth less time per frame on a 2-core machine, the same results (see
+benchmarks/results/detect_speed.md). CARDBOT_DETECT_THREADS=1, or a single core, keeps all
+the work on the caller's thread.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from concurrent.futures import Future, ThreadPoolExecutor
+
+from ..errors import ConfigError
+
+ENV = "CARDBOT_DETECT_THREADS"
+_POOL: dict[int, ThreadPoolExecutor] = {}  # by process: a forked child has no thread of its parent's
+
+
+def enabled() -> bool:
+    """Whether work may go to the helper thread (two threads unless told one, or one core)."""
+    value = os.environ.get(ENV, "").strip()
+    if value not in ("", "1", "2"):
+        raise ConfigError(f"{ENV}={value!r}: use 1 (all detection work on one thread) or 2")
+    return value != "1" and (value == "2" or (os.cpu_count() or 1) >= 2)
+
+
+def submit(fn, *args) -> Future | None:
+    """fn(*args) started on the helper thread, or None when it is not enabled (run it yourself)."""
+    if not enabled():
+        return None
+    pool = _POOL.get(os.getpid())
+    if pool is None:
+        pool = _POOL[os.getpid()] = ThreadPoolExecutor(max_workers=1, thread_name_prefix="cardbot detect")
+    return pool.submit(_one_torch_thread, fn, *args)
+
+
+def _one_torch_thread(fn, *args):
+    # torch's thread count is per thread (OpenMP): a new thread would start one per core and
+    # fight the caller's thread for them; this thread is the second core's work
+    torch = sys.modules.get("torch")
+    if torch is not None and torch.get_num_threads() != 1:
+        torch.set_num_threads(1)
+    return fn(*args)
