@@ -5,8 +5,12 @@
 
 Frames: virtual-tabletop deals (seeds 800000..; scatter, grid and touching layouts in turn) seen
 by the standard overhead camera at each size, rendered before timing. detect() gets the camera's
-image -> table homography as a calibrated cardbot does; identification included; torch and
-OpenCV one thread. Wall time and CPU time (steadier when other jobs share the cores).
+image -> table homography as a calibrated cardbot does; identification included. torch and
+OpenCV one thread each, and the detector's helper thread on the second core (second_core.py), as
+a running cardbot has them; the "one thread" row keeps all the work on one core
+(CARDBOT_DETECT_THREADS=1), the same code, for comparison. Each frame is detected once untimed
+(every network loaded, the steady state of a running detector), then timed over --passes
+passes; the median is over all those times. Wall time and CPU time (CPU time counts both cores).
 """
 
 from __future__ import annotations
@@ -31,7 +35,8 @@ SIZES = ((1280, 720), (1920, 1080))
 LAYOUTS = ("scatter", "grid", "touching")
 
 
-def time_size(width: int, height: int, frames: int, thorough: bool = False) -> dict:
+def time_size(width: int, height: int, frames: int, thorough: bool = False, passes: int = 3,
+              threads: str = "2") -> dict:
     import cv2
     import torch
 
@@ -45,36 +50,47 @@ def time_size(width: int, height: int, frames: int, thorough: bool = False) -> d
     h_i2t = np.linalg.inv(cam.homography_table_to_image())
     shots = [render(random_scene(800_000 + k, layout=LAYOUTS[k % 3], camera=cam), cam, k) for k in range(frames)]
     ident = load_identifier()
-    detect(shots[0].image_bgr, h_i2t, identifier=ident, thorough=thorough)  # warm-up: first-call allocations
+    os.environ["CARDBOT_DETECT_THREADS"] = threads
+    for shot in shots:  # warm-up: every network loaded, first-call allocations
+        detect(shot.image_bgr, h_i2t, identifier=ident, thorough=thorough)
     wall, cpu, found, cards = [], [], 0, 0
-    for shot in shots:
-        t0, c0 = time.perf_counter(), time.process_time()
-        dets = detect(shot.image_bgr, h_i2t, identifier=ident, thorough=thorough)
-        wall.append((time.perf_counter() - t0) * 1000)
-        cpu.append((time.process_time() - c0) * 1000)
-        found += len(dets)
-        cards += sum(1 for t in shot.cards if t.visible_fraction >= 0.5)
-    return {"size": f"{width}x{height}" + (", thorough search" if thorough else ""), "frames": frames,
+    for _ in range(passes):
+        for shot in shots:
+            t0, c0 = time.perf_counter(), time.process_time()
+            dets = detect(shot.image_bgr, h_i2t, identifier=ident, thorough=thorough)
+            wall.append((time.perf_counter() - t0) * 1000)
+            cpu.append((time.process_time() - c0) * 1000)
+            found += len(dets)
+            cards += sum(1 for t in shot.cards if t.visible_fraction >= 0.5)
+    del os.environ["CARDBOT_DETECT_THREADS"]
+    size = f"{width}x{height}" + (", thorough search" if thorough else "") + (", one thread" if threads == "1" else "")
+    return {"size": size, "frames": frames, "passes": passes,
             "wall_ms": statistics.median(wall),
-            "cpu_ms": statistics.median(cpu), "max_wall_ms": max(wall), "detections": found, "cards": cards}
+            "cpu_ms": statistics.median(cpu), "max_wall_ms": max(wall), "detections": found // passes,
+            "cards": cards // passes}
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--frames", type=int, default=20)
+    ap.add_argument("--passes", type=int, default=3, help="timed passes over the frames")
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "detect_speed.md")
     args = ap.parse_args()
-    rows = [time_size(w, h, args.frames) for w, h in SIZES] + [time_size(*SIZES[0], args.frames, thorough=True)]
+    w720, h720 = SIZES[0]
+    rows = [time_size(w, h, args.frames, passes=args.passes) for w, h in SIZES]
+    rows += [time_size(w720, h720, args.frames, passes=args.passes, threads="1"),
+             time_size(w720, h720, args.frames, thorough=True, passes=args.passes)]
     lines = ["# Detection time per frame", "",
-             f"Command: `python benchmarks/bench_detect_speed.py --frames {args.frames}`", "",
+             f"Command: `python benchmarks/bench_detect_speed.py --frames {args.frames} --passes {args.passes}`", "",
              f"Machine: {platform.machine()}, {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f} at the end; "
-             "torch and OpenCV 1 thread; identification included.", "",
-             "| frame | frames | median wall ms | median CPU ms | max wall ms | detections / cards | target |",
+             "torch and OpenCV 1 thread each, the detector's helper thread on the second core (one thread: none); "
+             "identification included; each frame timed once per pass after an untimed pass.", "",
+             "| frame | frames x passes | median wall ms | median CPU ms | max wall ms | detections / cards | target |",
              "|---|---|---|---|---|---|---|"]
     for r in rows:
         target = "<= 25 ms" if r["size"] == "1280x720" else ""
-        lines.append(f"| {r['size']} | {r['frames']} | {r['wall_ms']:.1f} | {r['cpu_ms']:.1f} | {r['max_wall_ms']:.1f} | "
-                     f"{r['detections']} / {r['cards']} | {target} |")
+        lines.append(f"| {r['size']} | {r['frames']} x {r['passes']} | {r['wall_ms']:.1f} | {r['cpu_ms']:.1f} | "
+                     f"{r['max_wall_ms']:.1f} | {r['detections']} / {r['cards']} | {target} |")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text("\n".join(lines) + "\n", encoding="utf-8")
     print("\n".join(lines))

@@ -44,7 +44,7 @@ ENTRIES = (
           "detect.md"),
     Entry("detect_speed", "Detection time per frame, 720p and 1080p",
           ("benchmarks/bench_detect_speed.py", "--out", "{out}"),
-          ("benchmarks/bench_detect_speed.py", "--frames", "2", "--out", "{out}"), "detect_speed.md"),
+          ("benchmarks/bench_detect_speed.py", "--frames", "2", "--passes", "1", "--out", "{out}"), "detect_speed.md"),
     Entry("real_photos", "Detection on real photos",
           ("benchmarks/real_photos.py", "--out", "{out}"), ("benchmarks/real_photos.py", "--out", "{out}"),
           "real_photos.md"),

@@ -121,6 +121,23 @@ def test_hole_filling_keeps_the_contour_rule_where_holes_nest(pip, speck, top):
         assert got[95, 80 + 8] == 0  # the pip of the card in the filled hole stays dark
 
 
+def test_a_hole_is_measured_with_the_cards_lying_in_it():
+    # the table's hole, dilated, has fewer dark pixels than the limit, but its outline encloses
+    # more (the card lying in it): it is not filled
+    mask = _card_in_a_hole(pip=True, speck=True)
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(255 - mask, connectivity=4)  # the dark regions
+    x, y, w, h = stats[:, 0], stats[:, 1], stats[:, 2], stats[:, 3]
+    enclosed = ~((x == 0) | (y == 0) | (x + w == mask.shape[1]) | (y + h == mask.shape[0]))
+    dark = np.isin(labels, np.flatnonzero(enclosed[1:]) + 1).astype(np.uint8) * 255
+    dilated = cv2.countNonZero(cv2.dilate(dark, np.ones((3, 3), np.uint8)))
+    outline = cv2.contourArea(np.array([[20, 20], [170, 20], [170, 180], [20, 180]], np.float32))
+    top = (dilated + outline) / 2
+    assert dilated < top < outline
+    got = fill_holes(mask, top)
+    assert np.array_equal(got, _contour_rule(mask, top))
+    assert got[30, 30] == 0  # the table's hole is not filled
+
+
 @pytest.mark.parametrize("thr", [0.0, 37.5, 101.3, 180.0, 254.6, 255.0])
 def test_local_threshold_table_is_the_float32_rule(thr):
     rng = np.random.default_rng(int(thr))

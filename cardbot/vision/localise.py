@@ -35,7 +35,7 @@ from .outline import (GOOD_FILL, MAX_AREA_FRAC, MIN_AREA_FRAC, WORK_LONG_SIDE_PX
 from .rect_votes import rect_proposals
 from .quad_fit import contour_areas, order_clockwise, poly_area, refine_quad, touches_border
 from .region_candidates import region_candidates
-from .segment import grey_blur_of, light_chroma, region_masks, unclipped_cast, white_cast
+from .segment import edge_map, grey_blur_of, light_chroma, region_masks, unclipped_cast, white_cast
 from .snap import NET_SURE, judge, snap_all
 
 __all__ = ["CardQuad", "find_card_quads", "order_clockwise", "refine_quad"]
@@ -90,14 +90,17 @@ def find_card_quads(image_bgr: np.ndarray, h_img_to_table: np.ndarray | None = N
     small = cv2.resize(image_bgr, (round(w * scale), round(h * scale)), interpolation=cv2.INTER_AREA) \
         if scale < 1 else image_bgr
     sh, sw = small.shape[:2]
-    # the finder network needs only the working copy: it runs on the other core while the
-    # region stages below run on this one (its convolutions and OpenCV's calls release the GIL)
+    lab = light_chroma(small)  # (sh, sw, 2)
+    blur = grey_blur_of(lab)
+    # on the other core (OpenCV's calls and the network's convolutions release the GIL): the
+    # edges while this one makes the face mask, then the finder network, which needs only the
+    # working copy, while this one runs the region stages, then the full-resolution grey
+    edges = second_core.submit(edge_map, blur)
     marked = second_core.submit(finder_proposals, small, h_img_to_table, card_size_mm, scale) \
         if h_img_to_table is not None else None
-    lab = light_chroma(small)  # (sh, sw, 2)
+    grey = second_core.submit(cv2.cvtColor, image_bgr, cv2.COLOR_BGR2GRAY)
     cast = white_cast(lab)
-    blur = grey_blur_of(lab)
-    face, filled, masks = region_masks(lab, cast, blur)
+    face, filled, masks = region_masks(lab, cast, blur, edges)
     ctx = FrameContext(scale, (sw, sh), (w, h), face, filled, small, lab, cast, h_img_to_table, card_size_mm, blur,
                        unclipped_cast(lab))
     coarse: list[CardQuad] = []
@@ -125,7 +128,7 @@ def find_card_quads(image_bgr: np.ndarray, h_img_to_table: np.ndarray | None = N
         # candidate already explains, and let the refinement decide between them
         clean = [q for q in coarse if q.fill >= GOOD_FILL]
         coarse.extend(q for q in court_candidates(ctx) if not any(same_place(q, c) for c in clean))
-    gray = cv2.cvtColor(image_bgr, cv2.COLOR_BGR2GRAY)  # full res, for refinement
+    gray = grey.result() if grey is not None else cv2.cvtColor(image_bgr, cv2.COLOR_BGR2GRAY)  # full res, for refinement
     refined: list[CardQuad] = []
     coarse = sorted(coarse, key=lambda c: -c.fill)
     for q, snap in zip(coarse, snap_all(coarse, gray, ctx)):

@@ -8,6 +8,8 @@ edge map before regions are taken (see localise.py for what is done with them).
 
 from __future__ import annotations
 
+from concurrent.futures import Future
+
 import cv2
 import numpy as np
 
@@ -103,16 +105,18 @@ def fill_holes(mask: np.ndarray, max_area: float | None = None) -> np.ndarray:
     each no larger than max_area px (a dark table ringed by pale surroundings is no card's hole).
 
     The rule is OpenCV's contour hierarchy's, the one every threshold here was chosen with: the
-    holes' contours drawn filled together, so a pip of a card lying in a hole stays dark. Where
-    no bright island lies in a hole (most frames), that is every hole, found by flooding the
-    dark from the frame's edge (4-connected, as the holes of 8-connected regions are) in one
-    pass, where tracing a contour round every speck of table texture costs several times more.
+    holes' contours drawn filled together, so the dark inside an even number of them stays dark
+    (the pip of a card lying in a hole). Floods of the dark from the frame's edge give the same
+    (_odd_holes), where tracing a contour round every speck of table texture costs several times
+    more; the contours are traced only where a hole may be larger than max_area.
     """
     padded = cv2.copyMakeBorder(mask, 1, 1, 1, 1, cv2.BORDER_CONSTANT, value=0)
-    outside = padded.copy()
-    cv2.floodFill(outside, None, (0, 0), 255, flags=4)  # 255: the mask and the dark reaching the edge
-    holes = cv2.bitwise_not(outside)  # 255 in the holes
-    if _fills_like_contours(outside, holes, max_area):
+    holes, enclosed = _odd_holes(padded)
+    # a hole's contour runs through the mask pixels round it, so its area is at most that of the
+    # hole and the islands in it dilated by one pixel: when all of those are within max_area,
+    # each hole is
+    if holes is not None and (max_area is None or
+                              cv2.countNonZero(cv2.dilate(enclosed, np.ones((3, 3), np.uint8))) <= max_area):
         return mask | holes[1:-1, 1:-1]
     contours, hier = cv2.findContours(mask, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
     filled = mask.copy()
@@ -126,39 +130,55 @@ def fill_holes(mask: np.ndarray, max_area: float | None = None) -> np.ndarray:
     return filled
 
 
-def _fills_like_contours(outside: np.ndarray, holes: np.ndarray, max_area: float | None) -> bool:
-    """Whether filling every hole is what the contours would fill: no hole lies in a bright
-    island that is itself in a hole (its contour, drawn with the outer hole's, would cancel),
-    and every hole's contour area is within max_area. outside: 255 on the mask and the dark
-    reaching the edge (padded by one pixel), holes: 255 elsewhere; outside is overwritten."""
-    cv2.floodFill(outside, None, (0, 0), 128, flags=8)  # the dark outside and the regions touching it
-    islands = cv2.compare(outside, 255, cv2.CMP_EQ)  # the regions left lie in holes
-    if cv2.countNonZero(islands):
-        cv2.floodFill(islands, None, (0, 0), 255, flags=4)
-        if cv2.countNonZero(islands) < islands.size:  # some dark lies enclosed in an island
-            return False
-    # a hole's contour runs through the mask pixels round it, so its area is at most the hole
-    # dilated by one pixel: when all of those are within max_area, each hole is
-    return max_area is None or cv2.countNonZero(cv2.dilate(holes, np.ones((3, 3), np.uint8))) <= max_area
+def _odd_holes(padded: np.ndarray, depth: int = 8) -> tuple:
+    """(the dark inside an odd number of bright rings, all that any ring encloses), uint8 0/255,
+    of a mask with a dark one-pixel frame; (None, ...) if rings nest deeper than `depth`.
+
+    The holes are the dark a flood from the frame does not reach (4-connected, as the holes of
+    8-connected regions are); the islands, the bright regions a second flood (8-connected) from
+    there does not reach, lie in holes. The dark inside the islands' own odd rings is inside an
+    even number of the mask's rings: E(mask) = holes(mask) minus E(islands)."""
+    outside = padded.copy()
+    cv2.floodFill(outside, None, (0, 0), 255, flags=4)  # 255: the mask and the dark reaching the frame
+    holes = cv2.bitwise_not(outside)
+    cv2.floodFill(outside, None, (0, 0), 128, flags=8)  # that dark and the bright regions touching it
+    islands = cv2.compare(outside, 255, cv2.CMP_EQ)  # the bright regions left lie in holes
+    if not cv2.countNonZero(islands):
+        return holes, holes
+    enclosed = cv2.compare(outside, 128, cv2.CMP_NE)  # the holes and their islands
+    if depth == 0:
+        return None, enclosed
+    inner, _ = _odd_holes(islands, depth - 1)
+    return (None if inner is None else holes & ~inner), enclosed
 
 
-def region_masks(lab: np.ndarray, cast: float | None = None, grey_blur: np.ndarray | None = None) -> tuple:
+def edge_map(grey_blur: np.ndarray) -> np.ndarray:
+    """(h, w) uint8 0/255: Canny edges of the smoothed lightness, with low thresholds so that a
+    white card's border on a white table shows."""
+    return cv2.Canny(grey_blur, 12, 36, L2gradient=True)
+
+
+def region_masks(lab: np.ndarray, cast: float | None = None, grey_blur: np.ndarray | None = None,
+                 edges: np.ndarray | Future | None = None) -> tuple:
     """(face mask, face mask with its holes filled, [masks of candidate card regions]), (h, w)
     uint8: the face mask cut along all edges, and the face mask with holes filled cut along
     edges that are not those of the holes (and the latter again for the strict face mask,
-    when there is one). cast: white_cast(lab), grey_blur: grey_blur_of(lab), when the caller
-    has them already.
+    when there is one). cast: white_cast(lab), grey_blur: grey_blur_of(lab), edges:
+    edge_map(grey_blur) or its Future, when the caller has them already.
 
-    Low Canny thresholds so that a white card's border on a white table shows. The first mask
+    The first mask
     is right for white tables; the second for court cards, whose thin white frame the first
     breaks into pieces (glyph edges near the border cut it), but it can leak on white tables
     where a glyph touches a border shadow. Quads from both are pooled and deduplicated.
     """
     face, strict = _face_mask(lab, white_cast(lab) if cast is None else cast)
     biggest = MAX_HOLE_FRAC * face.shape[0] * face.shape[1]
-    edges = cv2.Canny(grey_blur if grey_blur is not None else grey_blur_of(lab), 12, 36, L2gradient=True)
     kernel = np.ones((3, 3), np.uint8)
     filled = fill_holes(face, biggest)
+    if isinstance(edges, Future):  # computed beside the face mask (localise.py)
+        edges = edges.result()
+    elif edges is None:
+        edges = edge_map(grey_blur if grey_blur is not None else grey_blur_of(lab))
     holes = cv2.dilate(filled & ~face, kernel)
     outer_edges = edges & ~holes  # card borders and seams, not pips or court pictures
     # one Hough pass per frame: the seam segments serve every mask below
