@@ -14,10 +14,12 @@ from cardbot.vision.detector import detect
 from nets import dev_frame
 
 
-@pytest.mark.parametrize("value,cores,want", [("1", 8, False), ("2", 1, True), ("", 2, True), ("", 1, False),
-                                              (" 2 ", 4, True)])
-def test_the_setting_and_the_cores_decide(monkeypatch, value, cores, want):
+@pytest.mark.parametrize("value,cores,backend,want", [
+    ("1", 8, "torch", False), ("2", 1, "numpy", True), ("", 2, "torch", True), ("", 1, "torch", False),
+    ("", 2, "numpy", False), (" 2 ", 4, "torch", True)])
+def test_the_setting_the_cores_and_the_backend_decide(monkeypatch, value, cores, backend, want):
     monkeypatch.setenv(second_core.ENV, value)
+    monkeypatch.setenv("CARDBOT_INFERENCE", backend)
     monkeypatch.setattr(second_core.os, "cpu_count", lambda: cores)
     assert second_core.enabled() is want
     fut = second_core.submit(sum, [1, 2, 3])
@@ -54,14 +56,16 @@ def test_a_forked_child_gets_its_own_thread(monkeypatch):
 
 
 @pytest.mark.parametrize("seed,layout", [(900002, "touching"), (900005, "grid")])
-def test_one_thread_or_two_detect_the_same(monkeypatch, seed, layout):
+@pytest.mark.parametrize("backend", ["numpy", "torch"])
+def test_one_thread_or_two_detect_the_same(monkeypatch, seed, layout, backend):
+    monkeypatch.setenv("CARDBOT_INFERENCE", backend)
     image, truth, h = dev_frame(seed, layout)
     got = {}
     for threads in ("1", "2"):
         monkeypatch.setenv(second_core.ENV, threads)
         got[threads] = detect(image, h)
     one, two = got["1"], got["2"]
-    assert len(one) >= 0.8 * len(truth) and len(one) == len(two)
+    assert len(one) >= 0.8 * len(truth) and len(one) == len(two)  # (confidences: BLAS rounds by batch size)
     for a, b in zip(one, two):
         assert a.card == b.card and a.flags == b.flags
-        assert np.allclose(a.corners_px, b.corners_px) and a.confidence == pytest.approx(b.confidence, abs=1e-9)
+        assert np.allclose(a.corners_px, b.corners_px) and a.confidence == pytest.approx(b.confidence, abs=1e-6)

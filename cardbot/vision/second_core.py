@@ -1,10 +1,12 @@
 """One helper thread for the detector, so that a frame uses a second core.
 
-The finder network's convolutions, the index reader's and most OpenCV calls release Python's
-GIL, so work handed to this thread runs beside the region stages on the caller's thread:
-about a sixth less time per frame on a 2-core machine, the same results (see
-benchmarks/results/detect_speed.md). CARDBOT_DETECT_THREADS=1, or a single core, keeps all
-the work on the caller's thread.
+torch's convolutions (the finder network's, the index reader's) and most OpenCV calls release
+Python's GIL, so work handed to this thread runs beside the region stages on the caller's
+thread: about a fifth less time per frame on a 2-core machine, the same results (see
+benchmarks/results/detect_speed.md). With the numpy inference of one-shot commands it saves
+nothing (numpy's many small steps hold the GIL), so it is used by default only with torch and
+two cores or more; CARDBOT_DETECT_THREADS=1 keeps all the work on the caller's thread, =2 uses
+the helper thread whatever the backend.
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ import os
 import sys
 from concurrent.futures import Future, ThreadPoolExecutor
 
+from .. import inference
 from ..errors import ConfigError
 
 ENV = "CARDBOT_DETECT_THREADS"
@@ -20,11 +23,14 @@ _POOL: dict[int, ThreadPoolExecutor] = {}  # by process: a forked child has no t
 
 
 def enabled() -> bool:
-    """Whether work may go to the helper thread (two threads unless told one, or one core)."""
+    """Whether work may go to the helper thread: as CARDBOT_DETECT_THREADS says (1 or 2), else
+    with torch inference on two cores or more."""
     value = os.environ.get(ENV, "").strip()
     if value not in ("", "1", "2"):
         raise ConfigError(f"{ENV}={value!r}: use 1 (all detection work on one thread) or 2")
-    return value != "1" and (value == "2" or (os.cpu_count() or 1) >= 2)
+    if value:
+        return value == "2"
+    return (os.cpu_count() or 1) >= 2 and inference.backend() == "torch"
 
 
 def submit(fn, *args) -> Future | None:
