@@ -8,7 +8,7 @@ by the standard overhead camera at each size, rendered before timing. detect() g
 image -> table homography as a calibrated cardbot does; identification included. torch and
 OpenCV one thread each, and the detector's helper thread on the second core (second_core.py), as
 a running cardbot has them; the "one thread" row keeps all the work on one core
-(CARDBOT_DETECT_THREADS=1), the same code, for comparison. Each frame is detected once untimed
+(CARDBOT_DETECT_THREADS=1), the same code, timed in turn with it on each frame. Each frame is detected once untimed
 (every network loaded, the steady state of a running detector), then timed over --passes
 passes; the median is over all those times. Wall time and CPU time (CPU time counts both cores).
 """
@@ -36,7 +36,9 @@ LAYOUTS = ("scatter", "grid", "touching")
 
 
 def time_size(width: int, height: int, frames: int, thorough: bool = False, passes: int = 3,
-              threads: str = "2") -> dict:
+              threads: tuple[str, ...] = ("2",)) -> list[dict]:
+    """One row per CARDBOT_DETECT_THREADS setting in `threads`, timed in turn on each frame (so a
+    change in the machine's speed during the run touches all of them alike)."""
     import cv2
     import torch
 
@@ -50,24 +52,27 @@ def time_size(width: int, height: int, frames: int, thorough: bool = False, pass
     h_i2t = np.linalg.inv(cam.homography_table_to_image())
     shots = [render(random_scene(800_000 + k, layout=LAYOUTS[k % 3], camera=cam), cam, k) for k in range(frames)]
     ident = load_identifier()
-    os.environ["CARDBOT_DETECT_THREADS"] = threads
     for shot in shots:  # warm-up: every network loaded, first-call allocations
         detect(shot.image_bgr, h_i2t, identifier=ident, thorough=thorough)
-    wall, cpu, found, cards = [], [], 0, 0
-    for _ in range(passes):
-        for shot in shots:
-            t0, c0 = time.perf_counter(), time.process_time()
-            dets = detect(shot.image_bgr, h_i2t, identifier=ident, thorough=thorough)
-            wall.append((time.perf_counter() - t0) * 1000)
-            cpu.append((time.process_time() - c0) * 1000)
-            found += len(dets)
+    wall = {t: [] for t in threads}
+    cpu = {t: [] for t in threads}
+    found = dict.fromkeys(threads, 0)
+    cards = 0
+    for p in range(passes):
+        for k, shot in enumerate(shots):
             cards += sum(1 for t in shot.cards if t.visible_fraction >= 0.5)
+            for t in (threads if (p + k) % 2 == 0 else threads[::-1]):
+                os.environ["CARDBOT_DETECT_THREADS"] = t
+                t0, c0 = time.perf_counter(), time.process_time()
+                dets = detect(shot.image_bgr, h_i2t, identifier=ident, thorough=thorough)
+                wall[t].append((time.perf_counter() - t0) * 1000)
+                cpu[t].append((time.process_time() - c0) * 1000)
+                found[t] += len(dets)
     del os.environ["CARDBOT_DETECT_THREADS"]
-    size = f"{width}x{height}" + (", thorough search" if thorough else "") + (", one thread" if threads == "1" else "")
-    return {"size": size, "frames": frames, "passes": passes,
-            "wall_ms": statistics.median(wall),
-            "cpu_ms": statistics.median(cpu), "max_wall_ms": max(wall), "detections": found // passes,
-            "cards": cards // passes}
+    return [{"size": f"{width}x{height}" + (", thorough search" if thorough else "") + (", one thread" if t == "1" else ""),
+             "frames": frames, "passes": passes, "wall_ms": statistics.median(wall[t]),
+             "cpu_ms": statistics.median(cpu[t]), "max_wall_ms": max(wall[t]), "detections": found[t] // passes,
+             "cards": cards // passes} for t in threads]
 
 
 def main() -> None:
@@ -77,9 +82,9 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "detect_speed.md")
     args = ap.parse_args()
     w720, h720 = SIZES[0]
-    rows = [time_size(w, h, args.frames, passes=args.passes) for w, h in SIZES]
-    rows += [time_size(w720, h720, args.frames, passes=args.passes, threads="1"),
-             time_size(w720, h720, args.frames, thorough=True, passes=args.passes)]
+    rows = time_size(w720, h720, args.frames, passes=args.passes, threads=("2", "1"))
+    rows.insert(1, time_size(*SIZES[1], args.frames, passes=args.passes)[0])
+    rows += time_size(w720, h720, args.frames, thorough=True, passes=args.passes)
     lines = ["# Detection time per frame", "",
              f"Command: `python benchmarks/bench_detect_speed.py --frames {args.frames} --passes {args.passes}`", "",
              f"Machine: {platform.machine()}, {os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f} at the end; "
