@@ -271,7 +271,8 @@ def write_report(res: dict, path: Path, command: str, pile: dict | None = None, 
              f"| a card lying on it, not flagged | {res['occluded_flag_missed']:.4f} | |",
              f"| median centre error | {res['median_centre_error_px']:.3f} px | < 1 px |",
              f"| 90th pct centre error | {res['p90_centre_error_px']:.3f} px | |",
-             f"| median detect time per frame (wall) | {res['median_time_ms']:.1f} ms | <= 25 ms |",
+             f"| median detect time per frame (wall; these tilted random cameras) | {res['median_time_ms']:.1f} ms | "
+             "(the 25 ms target: detect_speed.md, the standard overhead camera) |",
              f"| median detect CPU time per frame | {res['median_cpu_ms']:.1f} ms | |",
              "", f"Counted cards: {res['counted_cards']}; more-hidden cards found anyway: {res['hidden_cards_found']}; "
              f"found cut cards flagged cut: {res['cut_flagged']}.", "",
