@@ -166,10 +166,10 @@ def region_masks(lab: np.ndarray, cast: float | None = None, grey_blur: np.ndarr
     when there is one). cast: white_cast(lab), grey_blur: grey_blur_of(lab), edges:
     edge_map(grey_blur) or its Future, when the caller has them already.
 
-    The first mask
-    is right for white tables; the second for court cards, whose thin white frame the first
-    breaks into pieces (glyph edges near the border cut it), but it can leak on white tables
-    where a glyph touches a border shadow. Quads from both are pooled and deduplicated.
+    The first mask is right for white tables; the second for court cards, whose thin white
+    frame the first breaks into pieces (glyph edges near the border cut it), but it can leak on
+    white tables where a glyph touches a border shadow. Quads from both are pooled and
+    deduplicated.
     """
     face, strict = _face_mask(lab, white_cast(lab) if cast is None else cast)
     biggest = MAX_HOLE_FRAC * face.shape[0] * face.shape[1]
