@@ -179,11 +179,15 @@ def test_train_only_leaves_the_rest_of_a_warm_started_model_as_it_was(tmp_path):
 
 
 @pytest.mark.parametrize("gate", [-5.0, 5.0])
-def test_numpy_network_matches_torch_with_named_anchors(gate):
+@pytest.mark.parametrize("tta", [False, True])
+def test_numpy_network_matches_torch_with_named_anchors(gate, tta):
+    """The same choices and points; with tta_mirror the heat maps are averaged over the mirrors
+    while the anchor end reads the scene as given, in both runtimes."""
     torch.manual_seed(2)
     cfg = LangUNetConfig(vocab_size=30, **{**TINY, "n_identities": 26}, end_anchor=True, anchor_named=True,
-                         start_relation=True)
+                         start_relation=True, tta_mirror=tta)
     model = LangUNet(cfg).eval()
+    model.swap_x.copy_(torch.arange(30).roll(1))  # any mirror table: both runtimes must apply the same one
     with torch.no_grad():  # the named selection starts at zero: give it weights so its path matters
         model.anchor_end.named_select.weight.normal_(0.0, 2.0)
         model.anchor_end.named_select.bias.normal_(0.0, 1.0)

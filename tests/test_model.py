@@ -63,7 +63,7 @@ def _inputs(c, b=3, t=7):
 @pytest.mark.parametrize("flags", [dict(), dict(offset_channels=False, refine="none", full_res_head=False),
                                    dict(refine="learned"), dict(grid_width=25, grid_height=25, grid_cell=1 / 12),
                                    dict(gated_anchor=4, relation_source="lstm"), dict(tta_mirror=True),
-                                   dict(second_anchor=True, heads=7)])
+                                   dict(second_anchor=True, heads=7), dict(anchor_lines=True)])
 def test_shapes(flags):
     c = LangUNetConfig(vocab_size=50, channels=8, embed_dim=8, lstm_hidden=8, **flags)
     out = LangUNet(c).eval()(*_inputs(c))
@@ -205,3 +205,23 @@ def test_second_anchor_head_selects_a_third_object_map():
     assert m.gate.out_features == 2 * c.gated_anchor  # K gated channels per anchor
     with pytest.raises(ValueError, match="attention heads"):
         LangUNet(LangUNetConfig(vocab_size=50, channels=8, embed_dim=8, lstm_hidden=8, second_anchor=True, heads=4))
+
+
+def test_anchor_lines_spread_each_anchor_maps_row_and_column_maxima():
+    """With anchor_lines, V's last local channels are U2's (and U3's) maximum along each row, spread
+    over that row, and along each column, spread down that column."""
+    c = LangUNetConfig(vocab_size=50, channels=8, embed_dim=8, lstm_hidden=8, anchor_lines=True,
+                       second_anchor=True, heads=7)
+    m = LangUNet(c).eval()
+    seen = {}
+    m.unet.register_forward_pre_hook(lambda mod, args: seen.update(v=args[0]))
+    tokens, mask, x, s, f = _inputs(c)
+    m(tokens, mask, x, s, f)
+    v = seen["v"]  # (B, local channels, H, W)
+    u2, u3 = v[:, 1], v[:, 3 + 2 + c.gated_anchor]  # U1, U2, S, F (2), gated U2, then U3
+    lines = v[:, -4:]
+    assert torch.equal(lines[:, 0], u2.amax(-1, keepdim=True).expand_as(u2))
+    assert torch.equal(lines[:, 1], u2.amax(-2, keepdim=True).expand_as(u2))
+    assert torch.equal(lines[:, 2], u3.amax(-1, keepdim=True).expand_as(u3))
+    assert torch.equal(lines[:, 3], u3.amax(-2, keepdim=True).expand_as(u3))
+    assert not torch.equal(lines[:, 0], lines[:, 1])

@@ -94,8 +94,10 @@ def test_numpy_lang_unet_matches_the_shipped_weights():
     dict(second_anchor=True, heads=7),
     dict(second_anchor=True, heads=5, gated_anchor=0, relation_source="lstm"),
     dict(tta_mirror=True, end_offset=True, start_relation=True),
+    dict(anchor_lines=True, second_anchor=True, heads=7),
+    dict(anchor_lines=True, tta_mirror=True),
 ], ids=["softargmax-learned-lstm", "paper-like", "end-offset-depth3", "second-anchor", "second-anchor-ungated",
-        "tta-mirror"])
+        "tta-mirror", "anchor-lines-second", "anchor-lines-mirror"])
 def test_numpy_lang_unet_matches_every_config_flag(tmp_path, flags):
     from cardbot.language import Vocabulary
 

@@ -48,6 +48,9 @@ class LangUNetConfig:
     second_anchor: bool = False  # head 3 selects a second anchor object (U3, and its own K gated channels);
     #                             the relation heads are then heads 4.. ("right of 11 and above 20",
     #                             "between 5 and 9": 28 % of Blocks dev names 3 or more blocks)
+    anchor_lines: bool = False  # V also gets each anchor map's row and column maxima, spread along the row and
+    #                            the column: "in the column of 17 and the row of 13" is then a local AND of two
+    #                            lines instead of a reach across the whole board
     end_anchor: bool = False  # a second end, exact by construction: the mean of one or two cards' positions
     #                          (or the table centre) plus a step in half pitches, with a gate choosing it
     #                          or the heat map's end (model/anchor_end.py)

@@ -124,7 +124,8 @@ class LangUNet(nn.Module):
         self.select_anchor = nn.Linear(c.embed_dim, c.n_identities)  # e_2 -> N_o
         self.select_anchor2 = nn.Linear(c.embed_dim, c.n_identities) if c.second_anchor else None  # e_3 -> N_o
         n_anchors = 2 if c.second_anchor else 1
-        n_offset = (2 if c.offset_channels else 0) + c.gated_anchor * n_anchors + (n_anchors - 1)
+        n_offset = ((2 if c.offset_channels else 0) + c.gated_anchor * n_anchors + (n_anchors - 1)
+                    + (2 * n_anchors if c.anchor_lines else 0))
         rel_dim = c.embed_dim if c.relation_source == "embeddings" else 2 * c.lstm_hidden
         n_rel = c.n_relation_heads * rel_dim  # e_3, e_4 (and any further heads) tiled
         self.unet = UNet(3 + n_offset + n_rel, c)
@@ -135,8 +136,6 @@ class LangUNet(nn.Module):
         n_out = 2 + (4 if c.refine == "learned" else 0) + (2 if c.end_offset else 0)
         n_feat = c.channels + (0 if c.full_res_head else n_local)
         self.out = nn.Conv2d(n_feat, n_out, 1)
-        if c.end_anchor and c.tta_mirror:
-            raise ValueError("end_anchor does not combine with tta_mirror")
         if (c.anchor_named or c.anchor_lattice) and not c.end_anchor:
             raise ValueError("anchor_named and anchor_lattice need end_anchor")
         named = (2 * c.lstm_hidden, c.embed_dim, c.n_identities) if c.anchor_named else None
@@ -157,8 +156,14 @@ class LangUNet(nn.Module):
         if self.anchor_end is None:
             logits, o, attn = self.score_maps(tokens, token_mask, x, s, f)
             return self.decode_maps(logits, o, attn, f)
-        o, attn, feat, rel, words = self._maps(tokens, token_mask, x, s, f, features=True)
-        out = self.decode_maps(o[:, :2], o, attn, f)
+        # with tta_mirror the heat maps are averaged over the mirrors; the anchor end reads the scene as
+        # given (it chooses cards, not cells)
+        if self.config.tta_mirror and not self.training:
+            logits, o, attn, feat, rel, words = self._mirrored_mean(tokens, token_mask, x, s, f, features=True)
+        else:
+            o, attn, feat, rel, words = self._maps(tokens, token_mask, x, s, f, features=True)
+            logits = o[:, :2]
+        out = self.decode_maps(logits, o, attn, f)
         occupied, positions = cell_positions(self.centres, f, s, self.config.grid_cell)
         named = (words[0], words[1], token_mask, x) if self.config.anchor_named else None
         a = self.anchor_end(feat, rel, occupied, positions, hard=not self.training, words=named)
@@ -212,6 +217,9 @@ class LangUNet(nn.Module):
             local.append(u3)
             if g is not None:
                 local.append(u3 * g[:, c.gated_anchor:, None, None])  # (B, K, H, W)
+        if c.anchor_lines:
+            for u in [u2] + ([u3] if self.select_anchor2 is not None else []):
+                local += [u.amax(-1, keepdim=True).expand(-1, -1, h, w), u.amax(-2, keepdim=True).expand(-1, -1, h, w)]
         rel_flat = rel.reshape(b, -1)  # (B, R*D): tiled over the grid as V's last channels (paper eq. 3)
         up = self.unet(torch.cat(local, 1), rel_flat)  # (B, C, H, W)
         feat = torch.cat([up] + local, 1)
@@ -231,9 +239,10 @@ class LangUNet(nn.Module):
 
     _MIRRORS = ((), (-1,), (-2,), (-1, -2))  # as given, mirrored in x, in y, in both
 
-    def _mirrored_mean(self, tokens, token_mask, x, s, f) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Mean log-probabilities over the scene as given and mirrored (one batch of 4B); the
-        grid is symmetric about the board centre, so a mirror is a flip of the raster."""
+    def _mirrored_mean(self, tokens, token_mask, x, s, f, features: bool = False) -> tuple:
+        """Mean log-probabilities over the scene as given and mirrored (one batch of 4B), the raw
+        output and attention of the scene as given (with features, also its features as `_maps`
+        gives them); the grid is symmetric about the board centre, so a mirror is a flip of the raster."""
         b = x.shape[0]
         ts, xs, ss, fs = [], [], [], []
         for axes in self._MIRRORS:
@@ -243,13 +252,18 @@ class LangUNet(nn.Module):
             if -2 in axes:
                 t, ff[:, 1] = self.swap_y[t], -ff[:, 1]
             ts.append(t), xs.append(x.flip(axes) if axes else x), ss.append(s.flip(axes) if axes else s), fs.append(ff)
-        o_all, attn_all = self._maps(torch.cat(ts), token_mask.repeat(4, 1), torch.cat(xs), torch.cat(ss), torch.cat(fs))
+        maps = self._maps(torch.cat(ts), token_mask.repeat(4, 1), torch.cat(xs), torch.cat(ss), torch.cat(fs), features)
+        o_all, attn_all = maps[:2]
         total = 0
         for k, axes in enumerate(self._MIRRORS):
             lg = o_all[k * b:(k + 1) * b, :2]  # (B, 2, H, W)
             lg = lg.flip(axes) if axes else lg
             total = total + torch.log_softmax(lg.flatten(2), -1).view_as(lg)
-        return total / 4, o_all[:b], attn_all[:b]
+        if not features:
+            return total / 4, o_all[:b], attn_all[:b]
+        feat, rel, (states, emb) = maps[2][:b], maps[3][:b], maps[4]
+        words = tuple(t[:b] if t is not None else None for t in (states, emb))
+        return total / 4, o_all[:b], attn_all[:b], feat, rel, words
 
     def _coords(self, f: torch.Tensor, o: torch.Tensor) -> torch.Tensor:
         """Board (x, y) each cell stands for, per map: (B, 2, 2, H, W)."""

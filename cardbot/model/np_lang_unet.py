@@ -149,6 +149,9 @@ class NpLangUNet:
             if g is not None:
                 local.append(u3 * g[k:, None, None])
         hh, ww = x.shape[1:]
+        if c.get("anchor_lines"):  # each anchor map's row and column maxima, spread back along them
+            for u in [u2] + ([u3] if second else []):
+                local += [np.broadcast_to(u.max(2, keepdims=True), u.shape), np.broadcast_to(u.max(1, keepdims=True), u.shape)]
         v = np.concatenate(local + [np.broadcast_to(rel[:, None, None], (rel.size, hh, ww))], 0)
         pad = c["kernel"] // 2
         sizes, skips, z = [], [], v
