@@ -300,3 +300,25 @@ def test_the_gate_threshold_keeps_the_heat_maps_end_below_it():
     assert not torch.allclose(ref2.end, ref2.anchor.end)  # the heat map's end
     np.testing.assert_allclose(got2.end, ref2.end[0].numpy(), atol=1e-5)
     assert got2.end_mass is None
+
+
+def test_both_predict_paths_report_the_anchor_ends_mass_only_where_it_was_used(tmp_path):
+    """A gate logit above 0 but under anchor_gate keeps the heat map's end, so neither runtime may
+    report the anchor end's confidence as the place's mass (the assistant's place check reads it)."""
+    from cardbot.language import Vocabulary
+    from cardbot.model.checkpoint import load_model, make_checkpoint, save_checkpoint
+    from cardbot.model.predict import predict as predict_torch
+    from cardbot.model.runtime import load_inference, predict as predict_np
+
+    torch.manual_seed(9)
+    words = ("<pad>", "<unk>", "move", "block", "left", "of") + tuple(str(k) for k in range(1, 25))
+    cfg = LangUNetConfig(vocab_size=len(words), **TINY, end_anchor=True, anchor_gate=2.0)
+    model = LangUNet(cfg).eval()
+    with torch.no_grad():
+        model.anchor_end.gate.weight.zero_()
+        model.anchor_end.gate.bias.fill_(1.0)  # open at threshold 0, shut at 2
+    path = tmp_path / "m.pt"
+    save_checkpoint(make_checkpoint(model, Vocabulary(words)), path)
+    objs = [SceneObject((0.1 * k - 0.3, 0.05 * k), tuple(float(j == k) for j in range(20)), 0.15) for k in range(5)]
+    for predict, loaded in ((predict_torch, load_model(path)), (predict_np, load_inference(path))):
+        assert predict(loaded, "move block 3 left of 4", objs).end_mass is None
