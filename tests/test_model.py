@@ -63,7 +63,8 @@ def _inputs(c, b=3, t=7):
 @pytest.mark.parametrize("flags", [dict(), dict(offset_channels=False, refine="none", full_res_head=False),
                                    dict(refine="learned"), dict(grid_width=25, grid_height=25, grid_cell=1 / 12),
                                    dict(gated_anchor=4, relation_source="lstm"), dict(tta_mirror=True),
-                                   dict(second_anchor=True, heads=7), dict(anchor_lines=True)])
+                                   dict(second_anchor=True, heads=7), dict(anchor_lines=True),
+                                   dict(relation_window=3)])
 def test_shapes(flags):
     c = LangUNetConfig(vocab_size=50, channels=8, embed_dim=8, lstm_hidden=8, **flags)
     out = LangUNet(c).eval()(*_inputs(c))
@@ -225,3 +226,21 @@ def test_anchor_lines_spread_each_anchor_maps_row_and_column_maxima():
     assert torch.equal(lines[:, 2], u3.amax(-1, keepdim=True).expand_as(u3))
     assert torch.equal(lines[:, 3], u3.amax(-2, keepdim=True).expand_as(u3))
     assert not torch.equal(lines[:, 0], lines[:, 1])
+
+
+def test_relation_window_scores_relation_heads_from_the_words_not_their_order():
+    """With relation_window=1 a relation head's weight on a word depends on that word alone: shuffling
+    the sentence shuffles those heads' attention the same way, while the selection heads (scored
+    from the BiLSTM) change."""
+    c = LangUNetConfig(vocab_size=50, channels=8, embed_dim=8, lstm_hidden=8, relation_window=1)
+    m = LangUNet(c).eval()
+    tokens, mask, x, s, f = _inputs(c)
+    tokens, mask = tokens[:1], mask[:1]
+    perm = torch.tensor([3, 0, 6, 1, 5, 2, 4])
+    a = m(tokens, mask, x[:1], s[:1], f[:1]).attention[0]  # (heads, T)
+    b = m(tokens[:, perm], mask, x[:1], s[:1], f[:1]).attention[0]
+    first = c.heads - c.n_relation_heads
+    assert torch.allclose(a[first:, perm], b[first:], atol=1e-6)
+    assert not torch.allclose(a[:first, perm], b[:first], atol=1e-4)
+    with pytest.raises(ValueError, match="relation_window"):
+        LangUNet(LangUNetConfig(vocab_size=50, channels=8, embed_dim=8, lstm_hidden=8, relation_window=2))

@@ -96,8 +96,11 @@ def test_numpy_lang_unet_matches_the_shipped_weights():
     dict(tta_mirror=True, end_offset=True, start_relation=True),
     dict(anchor_lines=True, second_anchor=True, heads=7),
     dict(anchor_lines=True, tta_mirror=True),
+    dict(relation_window=3, second_anchor=True, heads=7),
+    dict(relation_window=5, start_relation=True),
 ], ids=["softargmax-learned-lstm", "paper-like", "end-offset-depth3", "second-anchor", "second-anchor-ungated",
-        "tta-mirror", "anchor-lines-second", "anchor-lines-mirror"])
+        "tta-mirror", "anchor-lines-second", "anchor-lines-mirror",
+        "relation-window-second", "relation-window-start-relation"])
 def test_numpy_lang_unet_matches_every_config_flag(tmp_path, flags):
     from cardbot.language import Vocabulary
 

@@ -42,6 +42,10 @@ class LangUNetConfig:
     #                        "one pitch left" directly instead of learning that gating itself
     relation_source: str = "embeddings"  # heads 3, 4 sum token "embeddings" (paper) or BiLSTM
     #                                      outputs ("lstm": context, e.g. "two" in "two spaces left")
+    relation_window: int = 0  # 0: every head is scored from the BiLSTM states (paper); k > 0: the relation heads
+    #                          are scored by a width-k Conv1d over the token embeddings instead, so a direction
+    #                          word is attended to by what it is and its neighbours, wherever it stands in the
+    #                          sentence ("to the right of and below X" as well as "below and to the right of X")
     end_offset: bool = False  # the end map predicts a sub-cell offset per cell (2 more output maps):
     #                          a card world's ends (anchor + one pitch) lie off the cell lattice, up to
     #                          half a cell (0.083) from a cell centre, more than the TA tolerance (0.05)

@@ -49,6 +49,11 @@ class InstructionEncoder(nn.Module):
         self.lstm = nn.LSTM(c.embed_dim, c.lstm_hidden, num_layers=c.lstm_layers, batch_first=True,
                             bidirectional=True, dropout=c.dropout if c.lstm_layers > 1 else 0.0)
         self.score = nn.Conv1d(2 * c.lstm_hidden, c.heads, c.attn_kernel, padding=c.attn_kernel // 2)
+        k = c.relation_window
+        if k < 0 or (k and k % 2 == 0):
+            raise ValueError(f"relation_window must be 0 or an odd width, not {k}")
+        self.first_relation = c.heads - c.n_relation_heads
+        self.score_words = nn.Conv1d(c.embed_dim, c.n_relation_heads, k, padding=k // 2) if k else None
 
     def forward(self, tokens: torch.Tensor, token_mask: torch.Tensor, states: bool = False):
         """(heads (B, heads, D), context (B, heads, 2h), attention (B, heads, T)); with states, also
@@ -62,6 +67,8 @@ class InstructionEncoder(nn.Module):
             h, _ = self.lstm(packed)
             h, _ = nn.utils.rnn.pad_packed_sequence(h, batch_first=True, total_length=tokens.shape[1])  # (B, T, 2h)
         energy = self.score(h.transpose(1, 2))  # (B, heads, T)
+        if self.score_words is not None:  # the relation heads from the words themselves
+            energy = torch.cat([energy[:, :self.first_relation], self.score_words(emb.transpose(1, 2))], 1)
         energy = energy.masked_fill(~token_mask[:, None, :], float("-inf"))
         attn = torch.softmax(energy, dim=-1)  # (B, heads, T); padding gets exactly 0
         heads = attn @ emb  # (B, heads, D): weighted sums of token embeddings, as in the paper

@@ -125,6 +125,11 @@ class NpLangUNet:
                                            p[key.format("bias_ih")], p[key.format("bias_hh")], rev))
             h = np.concatenate(outs, 1)  # (T, 2h)
         energy = _conv1d(h.T, p["encoder.score.weight"], p["encoder.score.bias"], c["attn_kernel"] // 2)  # (heads, T)
+        k = c.get("relation_window", 0)
+        if k:  # the relation heads scored from the token embeddings (see model/config.py)
+            first = c["heads"] - p["encoder.score_words.weight"].shape[0]
+            energy = np.concatenate([energy[:first], _conv1d(emb.T, p["encoder.score_words.weight"],
+                                                            p["encoder.score_words.bias"], k // 2)], 0)
         attn = softmax(energy, -1)  # (heads, T); one unpadded sentence
         return attn @ emb, attn @ h, attn, emb, h  # (heads, D), (heads, 2h), (heads, T), (T, D), (T, 2h)
 
