@@ -244,3 +244,35 @@ def test_relation_window_scores_relation_heads_from_the_words_not_their_order():
     assert not torch.allclose(a[:first, perm], b[:first], atol=1e-4)
     with pytest.raises(ValueError, match="relation_window"):
         LangUNet(LangUNetConfig(vocab_size=50, channels=8, embed_dim=8, lstm_hidden=8, relation_window=2))
+
+
+@pytest.mark.parametrize("flags", [dict(), dict(second_anchor=True, heads=7, anchor_lines=True),
+                                   dict(offset_channels=False, gated_anchor=0, full_res_head=False, refine="none"),
+                                   dict(refine="learned", end_offset=True, relation_source="lstm", depth=3),
+                                   dict(grid_width=11, grid_height=9, relation_window=3)])
+def test_ensemble_members_in_one_grouped_pass_match_them_one_by_one(flags):
+    """An ensemble in eval mode runs its members side by side (model/stacked.py): the same maps, points
+    and attention as the members run one after another (the path training-mode ensembles take)."""
+    from cardbot.model import stacked
+    from cardbot.model.lang_unet import LangUNetEnsemble
+
+    torch.manual_seed(3)
+    c = LangUNetConfig(vocab_size=50, channels=8, embed_dim=8, lstm_hidden=8, **flags)
+    ens = LangUNetEnsemble(c, 3).eval()
+    with torch.no_grad():  # larger weights than the initialisation, so every path matters
+        for p in ens.parameters():
+            p.mul_(2.0)
+    inputs = _inputs(c)
+    assert stacked.supports(c)
+    got = ens(*inputs)
+    one_by_one = LangUNetEnsemble(c, 3)
+    one_by_one.load_state_dict(ens.state_dict())
+    one_by_one.members.eval()  # members in eval mode, the ensemble itself not: the loop over members
+    ref = one_by_one(*inputs)
+    for a, b in zip(got, ref):
+        if a is not None:
+            assert torch.allclose(a, b, atol=1e-5)
+    with torch.no_grad():  # weights changed in place: stacked again, not the stale copy
+        ens.members[1].out.bias.add_(1.0)
+        one_by_one.members[1].out.bias.add_(1.0)
+    assert torch.allclose(ens(*inputs).heat_end, one_by_one(*inputs).heat_end, atol=1e-5)

@@ -20,6 +20,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 from .anchor_end import AnchorEnd, AnchorEndOutput, cell_positions
+from . import stacked
 from .config import LangUNetConfig
 from .start_relation import StartRelation
 
@@ -301,8 +302,15 @@ class LangUNetEnsemble(nn.Module):
             raise ValueError("an ensemble of end_anchor models is not supported; use one model")
         self.config = config
         self.members = nn.ModuleList(LangUNet(config) for _ in range(members))
+        self._stacked, self._stacked_key = None, None
 
     def forward(self, tokens, token_mask, x, s, f) -> LangUNetOutput:
+        if not self.training and stacked.supports(self.config):  # all members in one pass of grouped convolutions
+            key = tuple((p.data_ptr(), p._version) for p in self.parameters())  # weights changed: stack again
+            if key != self._stacked_key:
+                self._stacked, self._stacked_key = stacked.Stacked(self.members), key
+            logp, o, attn = self._stacked.score_maps(tokens, token_mask, x, s, f)
+            return self.members[0].decode_maps(logp, o, attn, f)
         total, first = None, None
         for m in self.members:
             logits, o, attn = m.score_maps(tokens, token_mask, x, s, f)

@@ -1,0 +1,117 @@
+"""An ensemble's members computed side by side: each convolution of all members is one grouped
+convolution, so an ensemble costs little more than one model (most of a small network's time on a
+CPU is the per-call overhead, not the arithmetic).
+
+The same numbers as running the members one after another (tests/test_model.py checks it); only
+the instruction encoders (the BiLSTMs) still run once per member. Used by `LangUNetEnsemble` for
+configs without the card model's heads (end_anchor, start_relation) and without tta_mirror.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+
+from .config import LangUNetConfig
+
+
+def supports(c: LangUNetConfig) -> bool:
+    return not (c.end_anchor or c.start_relation or c.tta_mirror)
+
+
+class Stacked:
+    """The members' weights, stacked once (the ensemble is evaluated, never trained)."""
+
+    def __init__(self, members):
+        self.members = list(members)
+        self.config: LangUNetConfig = self.members[0].config
+        m0 = self.members[0]
+
+        def cat(get, dim=0):
+            return torch.cat([get(m).detach() for m in self.members], dim)
+
+        def stack(get):
+            return torch.stack([get(m).detach() for m in self.members])
+
+        self.select = [(stack(lambda m, n=n: getattr(m, n).weight), stack(lambda m, n=n: getattr(m, n).bias))
+                       for n in ("select_start", "select_anchor", "select_anchor2") if getattr(m0, n) is not None]
+        self.gate = (stack(lambda m: m.gate.weight), stack(lambda m: m.gate.bias)) if m0.gate is not None else None
+        first = m0.unet.down[0]
+        self.n_v = first.in_channels - self.n_constant()
+        self.first = (cat(lambda m: m.unet.down[0].weight[:, :self.n_v]),
+                      stack(lambda m: m.unet.down[0].weight[:, self.n_v:]), cat(lambda m: m.unet.down[0].bias))
+        self.down = [(cat(lambda m, i=i: m.unet.down[i].weight), cat(lambda m, i=i: m.unet.down[i].bias))
+                     for i in range(1, len(m0.unet.down))]
+        self.up = [(cat(lambda m, i=i: m.unet.up[i].weight), cat(lambda m, i=i: m.unet.up[i].bias))
+                   for i in range(len(m0.unet.up))]
+        self.head = ((cat(lambda m: m.head_conv.weight), cat(lambda m: m.head_conv.bias))
+                     if m0.head_conv is not None else None)
+        self.out = (cat(lambda m: m.out.weight), cat(lambda m: m.out.bias))
+
+    def n_constant(self) -> int:
+        c = self.config
+        rel_dim = c.embed_dim if c.relation_source == "embeddings" else 2 * c.lstm_hidden
+        return c.n_relation_heads * rel_dim
+
+    def score_maps(self, tokens, token_mask, x, s, f):
+        """(mean log-probabilities (B, 2, H, W), the first member's raw output and attention)."""
+        c, n = self.config, len(self.members)
+        b, _, h, w = x.shape
+        enc = [m.encoder(tokens, token_mask) for m in self.members]
+        heads = torch.stack([e[0] for e in enc], 1)  # (B, M, heads, D)
+        context = torch.stack([e[1] for e in enc], 1)  # (B, M, heads, 2h)
+        u = [torch.einsum("bnhw,bmn->bmhw", x, torch.einsum("bmd,mnd->bmn", heads[:, :, k], wt) + bias)
+             for k, (wt, bias) in enumerate(self.select)]  # U1, U2 (, U3): (B, M, H, W) each
+        local = [u[0][:, :, None], u[1][:, :, None], s[:, None].expand(b, n, 1, h, w)]
+        if c.offset_channels:
+            local.append(f[:, None].expand(b, n, 2, h, w))
+        first_rel = 3 if c.second_anchor else 2
+        rel = (heads if c.relation_source == "embeddings" else context)[:, :, first_rel:].reshape(b, n, -1)  # (B, M, R)
+        g = None
+        if self.gate is not None:
+            g = torch.einsum("bmr,mkr->bmk", rel, self.gate[0]) + self.gate[1]  # (B, M, K or 2K)
+            local.append(u[1][:, :, None] * g[:, :, :c.gated_anchor, None, None])
+        if c.second_anchor:
+            local.append(u[2][:, :, None])
+            if g is not None:
+                local.append(u[2][:, :, None] * g[:, :, c.gated_anchor:, None, None])
+        if c.anchor_lines:
+            for a in u[1:]:
+                local += [a.amax(-1, keepdim=True).expand(-1, -1, h, w)[:, :, None],
+                          a.amax(-2, keepdim=True).expand(-1, -1, h, w)[:, :, None]]
+        v = torch.cat(local, 2)  # (B, M, C_local, H, W)
+        feat = self._unet(v.reshape(b, -1, h, w), rel, n)  # (B, M*C, H, W)
+        feat = torch.cat([feat.view(b, n, -1, h, w), v], 2).reshape(b, -1, h, w)
+        if self.head is not None:
+            feat = F.elu(F.conv2d(feat, *self.head, padding=c.kernel // 2, groups=n))
+        o = F.conv2d(feat, *self.out, groups=n).view(b, n, -1, h, w)  # (B, M, n_out, H, W)
+        logp = torch.log_softmax(o[:, :, :2].flatten(3), -1).mean(1).view(b, 2, h, w)
+        return logp, o[:, 0], enc[0][2]
+
+    def _unet(self, v, rel, n):
+        """The members' U-Nets as grouped convolutions (the layout of UNet.forward, member-major)."""
+        c = self.config
+        b, p = v.shape[0], c.kernel // 2
+        w_v, w_c, bias = self.first
+        k = w_c.shape[-1]
+        w_const = torch.einsum("mockl,bmc->bmokl", w_c, rel)  # (B, M, C, k, k): the tiled channels' taps
+        ones = v.new_ones(1, b * n, *v.shape[-2:])
+        sizes = [v.shape[-2:]]
+        out_hw = [-(-d // 2) for d in v.shape[-2:]]
+        tiled = F.conv2d(ones, w_const.reshape(-1, 1, k, k), stride=2, padding=p, groups=b * n).view(b, -1, *out_hw)
+        z = F.elu(F.conv2d(v, w_v, bias, 2, p, groups=n) + tiled)
+        skips = [z]
+        for wt, bs in self.down:
+            sizes.append(z.shape[-2:])
+            z = F.elu(F.conv2d(z, wt, bs, 2, p, groups=n))
+            skips.append(z)
+        skips.pop()
+        for i, (wt, bs) in enumerate(self.up):
+            size = sizes[-1 - i]
+            extra = [size[j] - ((z.shape[-2 + j] - 1) * 2 - 2 * p + k) for j in range(2)]  # output_padding
+            z = F.elu(F.conv_transpose2d(z, wt, bs, 2, p, extra, groups=n))
+            if skips:
+                skip = skips.pop()
+                z = torch.cat([z.view(b, n, -1, *z.shape[-2:]), skip.view(b, n, -1, *skip.shape[-2:])], 2)
+                z = z.reshape(b, -1, *z.shape[-2:])
+        return z
