@@ -119,13 +119,27 @@ def test_numpy_lang_unet_matches_every_config_flag(tmp_path, flags):
 
 
 def test_numpy_ensemble_matches_torch(tmp_path):
-    from cardbot.data.blocks import default_blocks_dir, load_blocks, split_path
+    """An ensemble of two (the torch side runs them as one grouped pass, model/stacked.py; numpy one by one)."""
+    from cardbot.language import Vocabulary
     from cardbot.model.checkpoint import ensemble_checkpoint
 
+    words = ("<pad>", "<unk>", "move", "block", "left", "of", "the", "to") + tuple(str(k) for k in range(1, 21))
+    paths = []
+    for seed in (0, 1):
+        torch.manual_seed(seed)
+        model = LangUNet(LangUNetConfig(vocab_size=len(words), second_anchor=True, heads=7, anchor_lines=True)).eval()
+        with torch.no_grad():
+            for p in model.parameters():
+                p.mul_(3.0)
+        paths.append(tmp_path / f"m{seed}.pt")
+        save_checkpoint(make_checkpoint(model, Vocabulary(words)), paths[-1])
     path = tmp_path / "ens.pt"
-    save_checkpoint(ensemble_checkpoint([BLOCKS_W, BLOCKS_W]), path)
-    dev = load_blocks(split_path(default_blocks_dir(), "dev"))[:8]
-    _compare(load_model(path), load_inference(path), [e.instruction for e in dev], [e.objects for e in dev])
+    save_checkpoint(ensemble_checkpoint(paths), path)
+    with pytest.raises(WeightsError, match="already an ensemble"):
+        ensemble_checkpoint([path, paths[0]])
+    rng = np.random.default_rng(2)
+    texts = ["move block 3 to the left of block 7", "move the 12", "left of 5 move block 20 to 9"]
+    _compare(load_model(path), load_inference(path), texts, [_scene(rng) for _ in texts])
 
 
 def test_load_inference_errors(tmp_path):

@@ -123,16 +123,16 @@ def test_numpy_network_matches_torch_with_the_start_relation():
 
 
 FLAG_OFF = "blocks-lang-unet.pt"  # a shipped model without the head (the card model now has it)
-FLAG_OFF_SHA256 = "8a78848fa8c2f5a1bd6a28b8b8dceb5f64fada3bc975ee79d70a7cdef4b9dbc7"
-# what that model predicts in one pass (no mirror averaging) on _blocks_examples() below. Pinned for
-# the weights shipped in session 6 by the code of that session (the starts of the weights before
-# them, the first end one pitch to the right); session 4 pinned older weights by the code before
+FLAG_OFF_SHA256 = "9e477080aaf5902deda7b80d3c69b2d08458b1497df1fb258d7d6d50461fa141"
+# what that model's first member predicts in one pass on _blocks_examples() below. Pinned for the
+# ensemble shipped in session 10 by the code of that session (the same starts as the weights before it;
+# the first end one pitch lower); earlier sessions pinned older weights, the first by the code before
 # start_relation existed
 GOLDEN_START = [[0.79096, 0.911159], [-0.584956, -0.031866], [-0.759592, 0.342186], [-0.061239, 0.825473],
                 [0.000393, -0.808515], [0.203632, -0.953181]]
-GOLDEN_END = [[0.166667, 0.0], [0.333333, -0.666667], [0.333333, -0.833333], [0.5, 0.0], [0.5, 0.5],
+GOLDEN_END = [[0.166667, -0.166667], [0.333333, -0.666667], [0.333333, -0.833333], [0.5, 0.0], [0.5, 0.5],
               [-0.333333, -0.166667]]
-GOLDEN_START_LSE = [13.979605, 15.452331, 13.240463, 12.734958, 14.439775, 11.515152]  # logsumexp of the start logits
+GOLDEN_START_LSE = [30.519203, 14.86559, 28.059923, 25.863079, 32.219917, 36.252514]  # logsumexp of the start logits
 
 
 def _flag_off_model():
@@ -142,6 +142,11 @@ def _flag_off_model():
     if not path.is_file():
         pytest.skip(f"{path} is not present")
     return path, load_model(path)
+
+
+def _first_member(model) -> LangUNet:
+    """The model itself, or an ensemble's first member (the shipped Blocks model is an ensemble)."""
+    return model.members[0] if hasattr(model, "members") else model
 
 
 def _blocks_examples(loaded, shared_dir) -> list[Example]:
@@ -163,8 +168,9 @@ def test_flag_off_runs_no_new_code_and_predicts_as_before(monkeypatch, shared_di
     import dataclasses
 
     path, loaded = _flag_off_model()
-    model = LangUNet(dataclasses.replace(loaded.model.config, tta_mirror=False))  # one pass, raw logits
-    model.load_state_dict(loaded.model.state_dict())
+    single = _first_member(loaded.model)
+    model = LangUNet(dataclasses.replace(single.config, tta_mirror=False))  # one pass, raw logits
+    model.load_state_dict(single.state_dict())
     assert not model.config.start_relation and model.start_relation is None
     assert not any(k.startswith("start_relation.") for k in model.state_dict())
 
@@ -185,7 +191,7 @@ def test_zero_init_warm_start_predicts_exactly_as_the_model_it_starts_from(share
     from cardbot.training.encode import encode
 
     path, loaded = _flag_off_model()
-    old = loaded.model.eval()
+    old = _first_member(loaded.model).eval()
     new = LangUNet(dataclasses.replace(old.config, start_relation=True)).eval()
     _warm_start(new, {"state_dict": old.state_dict()}, path)
     examples = _blocks_examples(loaded, shared_dir)

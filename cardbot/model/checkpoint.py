@@ -145,9 +145,10 @@ def ensemble_checkpoint(paths: list[Path], **overrides) -> dict:
     from .lang_unet import LangUNetEnsemble
 
     ckpts = [read_checkpoint(p) for p in paths]
-    for p, ck in zip(paths[1:], ckpts[1:]):
+    for p, ck in zip(paths, ckpts):
         if int(ck.get("members", 1)) != 1:
             raise WeightsError(f"{p} is already an ensemble; combine single models")
+    for p, ck in zip(paths[1:], ckpts[1:]):
         # compared as configs, so a file written before a field existed matches its default
         a = {k: v for k, v in LangUNetConfig.from_dict(ckpts[0]["model_config"]).to_dict().items()
              if k not in _INFERENCE_FIELDS}
