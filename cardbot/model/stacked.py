@@ -27,8 +27,8 @@ class Stacked:
         self.config: LangUNetConfig = self.members[0].config
         m0 = self.members[0]
 
-        def cat(get, dim=0):
-            return torch.cat([get(m).detach() for m in self.members], dim)
+        def cat(get):  # along the output channels: one grouped convolution's weights
+            return torch.cat([get(m).detach() for m in self.members])
 
         def stack(get):
             return torch.stack([get(m).detach() for m in self.members])
@@ -36,8 +36,7 @@ class Stacked:
         self.select = [(stack(lambda m, n=n: getattr(m, n).weight), stack(lambda m, n=n: getattr(m, n).bias))
                        for n in ("select_start", "select_anchor", "select_anchor2") if getattr(m0, n) is not None]
         self.gate = (stack(lambda m: m.gate.weight), stack(lambda m: m.gate.bias)) if m0.gate is not None else None
-        first = m0.unet.down[0]
-        self.n_v = first.in_channels - self.n_constant()
+        self.n_v = m0.unet.down[0].in_channels - self.n_constant()  # V's own channels, before the tiled ones
         self.first = (cat(lambda m: m.unet.down[0].weight[:, :self.n_v]),
                       stack(lambda m: m.unet.down[0].weight[:, self.n_v:]), cat(lambda m: m.unet.down[0].bias))
         self.down = [(cat(lambda m, i=i: m.unet.down[i].weight), cat(lambda m, i=i: m.unet.down[i].bias))
