@@ -27,7 +27,7 @@ class Stacked:
         self.config: LangUNetConfig = self.members[0].config
         m0 = self.members[0]
 
-        def cat(get):  # along the output channels: one grouped convolution's weights
+        def cat(get):  # along dim 0: a grouped convolution's weights (a transposed one's input channels)
             return torch.cat([get(m).detach() for m in self.members])
 
         def stack(get):
