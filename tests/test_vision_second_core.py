@@ -4,6 +4,7 @@ reach the caller, and that a forked process gets a working thread of its own."""
 from __future__ import annotations
 
 import multiprocessing
+import threading
 
 import numpy as np
 import pytest
@@ -22,10 +23,9 @@ def test_the_setting_the_cores_and_the_backend_decide(monkeypatch, value, cores,
     monkeypatch.setenv("CARDBOT_INFERENCE", backend)
     monkeypatch.setattr(second_core.os, "cpu_count", lambda: cores)
     assert second_core.enabled() is want
-    fut = second_core.submit(sum, [1, 2, 3])
-    assert (fut is not None) is want
-    if fut is not None:
-        assert fut.result(timeout=10) == 6
+    assert second_core.submit(sum, [1, 2, 3]).result(timeout=10) == 6
+    ran_on = second_core.submit(threading.get_ident).result(timeout=10)
+    assert (ran_on != threading.get_ident()) is want  # not enabled: run on the caller's thread
 
 
 def test_a_bad_setting_says_what_to_use(monkeypatch):
@@ -34,10 +34,12 @@ def test_a_bad_setting_says_what_to_use(monkeypatch):
         second_core.submit(sum, [1])
 
 
-def test_an_error_on_the_second_thread_reaches_the_caller(monkeypatch):
-    monkeypatch.setenv(second_core.ENV, "2")
+@pytest.mark.parametrize("threads", ["1", "2"])
+def test_an_error_on_either_thread_reaches_the_caller_at_result(monkeypatch, threads):
+    monkeypatch.setenv(second_core.ENV, threads)
+    fut = second_core.submit(divmod, 1, 0)
     with pytest.raises(ZeroDivisionError):
-        second_core.submit(divmod, 1, 0).result(timeout=10)
+        fut.result(timeout=10)
 
 
 def _child(q):

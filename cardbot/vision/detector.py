@@ -412,10 +412,10 @@ SPLIT_CROPS = 4  # from this many crops, half are read on the second core (paire
 
 def _probabilities(ident: Identifier, crops: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """ident.probabilities(crops), the first half read on the detector's second core."""
-    half = len(crops) // 2
-    first = second_core.submit(ident.probabilities, crops[:half]) if len(crops) >= SPLIT_CROPS else None
-    if first is None:
+    if len(crops) < SPLIT_CROPS or not second_core.enabled():
         return ident.probabilities(crops)
+    half = len(crops) // 2
+    first = second_core.submit(ident.probabilities, crops[:half])
     rank_b, suit_b = ident.probabilities(crops[half:])
     rank_a, suit_a = first.result()
     return np.concatenate([rank_a, rank_b]), np.concatenate([suit_a, suit_b])

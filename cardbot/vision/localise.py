@@ -128,7 +128,7 @@ def find_card_quads(image_bgr: np.ndarray, h_img_to_table: np.ndarray | None = N
         # candidate already explains, and let the refinement decide between them
         clean = [q for q in coarse if q.fill >= GOOD_FILL]
         coarse.extend(q for q in court_candidates(ctx) if not any(same_place(q, c) for c in clean))
-    gray = grey.result() if grey is not None else cv2.cvtColor(image_bgr, cv2.COLOR_BGR2GRAY)  # full res, for refinement
+    gray = grey.result()  # full res, for refinement
     refined: list[CardQuad] = []
     coarse = sorted(coarse, key=lambda c: -c.fill)
     for q, snap in zip(coarse, snap_all(coarse, gray, ctx)):
@@ -145,7 +145,7 @@ def find_card_quads(image_bgr: np.ndarray, h_img_to_table: np.ndarray | None = N
 
 
 def _line_cards(found: list[CardQuad], gray: np.ndarray, ctx: FrameContext, thorough: bool,
-                marked_future: Future | None = None) -> list[CardQuad]:
+                marked_future: Future) -> list[CardQuad]:
     """found plus the cards the regions missed (merged with touching or overlapping
     neighbours), proposed along straight edges with the known card size and by the finder
     network (and, if thorough, voted for by edges anywhere: rect_votes.py), refined like the
@@ -154,8 +154,7 @@ def _line_cards(found: list[CardQuad], gray: np.ndarray, ctx: FrameContext, thor
     edges, or that the network is sure of, replaces it."""
     w, h = ctx.full_size
     # the cards the finder network marks (finder.py; None when its weights are not installed)
-    marked = marked_future.result() if marked_future is not None else \
-        finder_proposals(ctx.small_bgr, ctx.h_img_to_table, ctx.card_size_mm, ctx.scale)
+    marked = marked_future.result()
     nets = [CardQuad(order_clockwise(quad), 0.9, touches_border(quad, w, h, 1.0), 0.0, "net", score)
             for quad, score in marked or []]
     # an outline on half its sides or fewer (rebuilt from a corner, a cell of a touching group,

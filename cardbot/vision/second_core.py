@@ -33,10 +33,16 @@ def enabled() -> bool:
     return (os.cpu_count() or 1) >= 2 and inference.backend() == "torch"
 
 
-def submit(fn, *args) -> Future | None:
-    """fn(*args) started on the helper thread, or None when it is not enabled (run it yourself)."""
+def submit(fn, *args) -> Future:
+    """fn(*args) started on the helper thread; when that is not enabled, run here and now (its
+    result or error in the Future all the same, so callers never need a second code path)."""
     if not enabled():
-        return None
+        done: Future = Future()
+        try:
+            done.set_result(fn(*args))
+        except Exception as exc:  # raised by .result(), as from the helper thread
+            done.set_exception(exc)
+        return done
     pool = _POOL.get(os.getpid())
     if pool is None:
         pool = _POOL[os.getpid()] = ThreadPoolExecutor(max_workers=1, thread_name_prefix="cardbot detect")
