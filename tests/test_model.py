@@ -264,6 +264,7 @@ def test_ensemble_members_in_one_grouped_pass_match_them_one_by_one(flags):
             p.mul_(2.0)
     inputs = _inputs(c)
     assert stacked.supports(c)
+    assert not stacked.supports(LangUNetConfig(**{**c.to_dict(), "tta_mirror": True}))  # left to the members
     got = ens(*inputs)
     one_by_one = LangUNetEnsemble(c, 3)
     one_by_one.load_state_dict(ens.state_dict())

@@ -4,19 +4,28 @@ CPU is the per-call overhead, not the arithmetic).
 
 The same numbers as running the members one after another (tests/test_model.py checks it); only
 the instruction encoders (the BiLSTMs) still run once per member. Used by `LangUNetEnsemble` for
-configs without the card model's heads (end_anchor, start_relation) and without tta_mirror.
+configs that set only the fields in _HANDLED (not the card model's heads, nor tta_mirror).
 """
 
 from __future__ import annotations
+
+from dataclasses import fields
 
 import torch
 import torch.nn.functional as F
 
 from .config import LangUNetConfig
 
+# the config fields this module computes (or that do not touch the maps it makes); a field not
+# named here, a new one included, sends a config that sets it to the members' own code
+_HANDLED = {"vocab_size", "n_identities", "grid_width", "grid_height", "grid_cell", "embed_dim", "lstm_hidden",
+            "lstm_layers", "heads", "attn_kernel", "channels", "depth", "kernel", "dropout", "offset_channels",
+            "refine", "full_res_head", "decode", "gated_anchor", "relation_source", "relation_window", "end_offset",
+            "second_anchor", "anchor_lines"}
+
 
 def supports(c: LangUNetConfig) -> bool:
-    return not (c.end_anchor or c.start_relation or c.tta_mirror)
+    return all(f.name in _HANDLED or getattr(c, f.name) == f.default for f in fields(c))
 
 
 class Stacked:
