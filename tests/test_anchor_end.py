@@ -322,3 +322,111 @@ def test_both_predict_paths_report_the_anchor_ends_mass_only_where_it_was_used(t
     objs = [SceneObject((0.1 * k - 0.3, 0.05 * k), tuple(float(j == k) for j in range(20)), 0.15) for k in range(5)]
     for predict, loaded in ((predict_torch, load_model(path)), (predict_np, load_inference(path))):
         assert predict(loaded, "move block 3 left of 4", objs).end_mass is None
+
+
+def _self_model(seed: int, tta: bool = False, bias: float | None = None) -> tuple[LangUNetConfig, LangUNet]:
+    torch.manual_seed(seed)
+    cfg = LangUNetConfig(vocab_size=30, **{**TINY, "n_identities": 26}, end_anchor=True, anchor_named=True,
+                         start_relation=True, anchor_self=True, tta_mirror=tta)
+    model = LangUNet(cfg).eval()
+    with torch.no_grad():  # the start map's weight starts at zero: give it one so its path matters
+        model.anchor_end.self_weight.weight.normal_(0.0, 0.5)
+        model.anchor_end.self_weight.bias.fill_(0.3 if bias is None else bias)
+        model.anchor_end.gate.bias.fill_(5.0)
+    return cfg, model
+
+
+@pytest.mark.parametrize("tta", [False, True])
+def test_numpy_network_matches_torch_anchoring_on_the_moved_card(tta):
+    cfg, model = _self_model(5, tta)
+    ref, got = _torch_and_numpy(cfg, model, 4, 6, np.array([3, 8, 2, 15, 4, 9, 11]))
+    np.testing.assert_allclose(got.end, ref.end[0].numpy(), atol=1e-5)
+    np.testing.assert_allclose(got.start, ref.start[0].numpy(), atol=1e-5)
+    assert got.end_mass == pytest.approx(float(ref.anchor.confidence[0]), abs=1e-5)
+
+
+def test_a_heavy_start_weight_anchors_both_slots_on_the_start_maps_card():
+    """With a large weight on the start map, "move it two spaces right" reads two pitches right of
+    whichever card the start map chose, for any sentence and scene."""
+    cfg, model = _self_model(6, bias=1e3)
+    with torch.no_grad():
+        model.anchor_end.self_weight.weight.zero_()
+        model.anchor_end.table.bias.fill_(-1e6)  # not the table's centre
+    for seed in range(4):
+        ref, _ = _torch_and_numpy(cfg, model, seed, 5, np.array([3, 8, 2, 15, 4]))
+        picked = ref.anchor.anchor_weights[0].argmax(-1)  # (2 slots,)
+        on_card = ref.anchor.valid[0, :-1]  # (HW,) cells holding a card
+        peak = ref.logits[0, 0].flatten().masked_fill(~on_card, float("-inf")).argmax()  # the start map's card
+        assert picked.tolist() == [int(peak)] * 2
+        torch.testing.assert_close(ref.anchor.anchors[0, 0], ref.anchor.candidates[0, :, peak])
+
+
+def test_anchor_self_starts_as_the_model_it_warm_starts_from(tmp_path):
+    from cardbot.training.loop import _warm_start
+
+    torch.manual_seed(7)
+    flags = dict(vocab_size=30, **{**TINY, "n_identities": 26}, end_anchor=True, anchor_named=True, start_relation=True)
+    old = LangUNet(LangUNetConfig(**flags)).eval()
+    new = LangUNet(LangUNetConfig(**flags, anchor_self=True)).eval()
+    _warm_start(new, {"state_dict": old.state_dict()}, tmp_path / "old.pt")
+    rng = np.random.default_rng(3)
+    objs = [SceneObject(tuple(rng.uniform(-0.8, 0.8, 2)), tuple(rng.random(26)), 0.15) for _ in range(6)]
+    x, s, f = rasterise(old.config.grid(), scene_tensors([objs], 26))
+    tokens, mask = torch.tensor([[3, 8, 2, 15, 4]]), torch.ones(1, 5, dtype=torch.bool)
+    with torch.no_grad():
+        a, b = old(tokens, mask, x, s, f), new(tokens, mask, x, s, f)
+    assert torch.equal(a.anchor.anchor_weights, b.anchor.anchor_weights) and torch.equal(a.end, b.end)
+    with pytest.raises(ValueError, match="need end_anchor"):
+        LangUNet(LangUNetConfig(vocab_size=30, **TINY, anchor_self=True))
+
+
+def test_stated_anchors_win_where_the_label_alone_is_ambiguous():
+    """On a pitch lattice many cards and steps reach a label exactly; `explain` takes one card
+    before two, so "between the 0 and the 2" trains towards the card in the middle. Anchors the
+    data states are taken as they are, with the step that then reaches the label."""
+    from cardbot.model.anchor_end import explain, given
+
+    cards = torch.tensor([[-2 * P, 0.0], [0.0, P], [2 * P, 0.0]])  # on the lattice
+    cand = torch.cat([cards, torch.zeros(1, 2)]).T[None]  # (1, xy, 4)
+    valid = torch.ones(1, 4, dtype=torch.bool)
+    steps = (torch.arange(STEP_BINS) - (STEP_BINS - 1) / 2) * 0.5 * P
+    centre = (STEP_BINS - 1) // 2
+    target = torch.tensor([[0.0, 0.0]])  # the middle of cards 0 and 2
+    p, q, _, rest = explain(cand, valid, target, steps)
+    assert {int(p), int(q)} != {0, 2} and float(rest) < 1e-5  # a single card (or the table) explains it too
+    stated = torch.stack([cards[0], cards[2]])[None]  # (1, 2 slots, xy)
+    p, q, bins, rest = given(cand, valid, target, steps, stated)
+    assert (int(p), int(q)) == (0, 2) and bins[0].tolist() == [centre, centre] and float(rest) < 1e-6
+    p, q, bins, rest = given(cand, valid, target, steps, torch.stack([cards[1], cards[1]])[None])
+    assert (int(p), int(q)) == (1, 1) and bins[0].tolist() == [centre, centre - 2]  # one pitch below card 1
+    unknown = torch.full((1, 2, 2), float("nan"))
+    assert float(given(cand, valid, target, steps, unknown)[3]) == float("inf")
+    off = torch.tensor([[[0.3, 0.3], [0.3, 0.3]]])  # no card there
+    assert float(given(cand, valid, target, steps, off)[3]) == float("inf")
+
+
+def test_generated_lines_state_anchors_that_reach_their_ends(tmp_path):
+    from cardbot.data.cards_corpus import CorpusSizes, write_corpus
+    from cardbot.model.anchor_end import given
+    from cardbot.model import card_identity
+    from cardbot.training.cards_data import card_examples
+    from cardbot.training.encode import encode
+    from cardbot.language import Vocabulary
+
+    write_corpus(tmp_path, seed=5, sizes=CorpusSizes(300, 10, 10, 5))
+    examples = card_examples(tmp_path / "train.jsonl")
+    with_end = [e for e in examples if e.end_board is not None]
+    assert with_end and all(e.anchors_board is not None for e in with_end)
+    assert all(e.anchors_board is None for e in examples if e.end_board is None)
+    cfg = LangUNetConfig(vocab_size=2, n_identities=card_identity.N_IDENTITIES)
+    data, _ = encode(with_end, Vocabulary(("<pad>", "<unk>")), cfg.n_identities, augmentable=[False] * len(with_end))
+    x, s, f = rasterise(cfg.grid(), data.scene)
+    occupied, positions = cell_positions(LangUNet(cfg).centres, f, s, cfg.grid_cell)
+    b = len(with_end)
+    cand = torch.cat([positions.flatten(2), torch.zeros(b, 2, 1)], -1)
+    valid = torch.cat([occupied.flatten(1), torch.ones(b, 1, dtype=torch.bool)], -1)
+    steps = (torch.arange(STEP_BINS) - (STEP_BINS - 1) / 2) * 0.5 * P
+    rest = given(cand, valid, data.end, steps, data.anchors)[3]
+    assert (rest < 1e-3).float().mean() > 0.99, rest  # all but cards sharing a cell with another
+    with pytest.raises(ValueError, match="must not be augmentable"):
+        encode(with_end[:2], Vocabulary(("<pad>", "<unk>")), cfg.n_identities, augmentable=[True, False])

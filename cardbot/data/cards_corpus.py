@@ -45,6 +45,15 @@ def intent_json(intent) -> dict:
             if (v := getattr(intent, f.name)) is not None}
 
 
+def intent_from_json(d: dict) -> Intent:
+    """intent_json's inverse: the "intent" object of a corpus line."""
+    def ref(r):
+        return None if r is None else Ref(**{**r, "anchor": ref(r.get("anchor"))})
+    t = d.get("target")
+    target = None if t is None else Target(**{**t, "anchor": ref(t.get("anchor")), "anchor2": ref(t.get("anchor2"))})
+    return Intent(ref(d["card"]), target)
+
+
 def _words(text: str) -> int:
     return len(re.findall(r"[A-Za-z0-9]+", text))
 

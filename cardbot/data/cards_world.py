@@ -206,6 +206,18 @@ def target_point(target: Target, cards: tuple[PlacedCard, ...], moved: int) -> t
     return (origin.x_board + dx * target.distance * PITCH, origin.y_board + dy * target.distance * PITCH)
 
 
+def anchor_points(target: Target, cards: tuple[PlacedCard, ...], moved: int) -> tuple[tuple[float, float], ...]:
+    """The two points target_point's end is read from, as the anchor end reads them (mean + a
+    step): the anchor card twice, the two cards of "between", the moved card twice for a move of its
+    own, the table's centre twice for a place on the table."""
+    if target.kind == "place":
+        return ((0.0, 0.0),) * 2
+    if target.kind == "between":
+        return (cards[unique(target.anchor, cards)].position_board, cards[unique(target.anchor2, cards)].position_board)
+    origin = cards[moved] if target.kind == "self" else cards[unique(target.anchor, cards)]
+    return (origin.position_board,) * 2
+
+
 def label(intent: Intent, cards) -> tuple[tuple[float, float], tuple[float, float] | None]:
     """(start, end) in board units; end is None for a selection."""
     moved = unique(intent.card, cards)

@@ -29,6 +29,8 @@ import torch.nn as nn
 
 STEP_BINS = 19  # steps -9..9 half pitches per axis
 STEP_UNIT = 0.5  # pitches per bin
+SELF_FLOOR = -30.0  # anchor_self: the start map's log-probabilities are floored here (-inf on a far cell times a
+#                    zero weight would be NaN)
 
 
 class AnchorEndOutput(NamedTuple):
@@ -45,10 +47,15 @@ class AnchorEndOutput(NamedTuple):
 
 class AnchorEnd(nn.Module):
     def __init__(self, feat_channels: int, rel_features: int, cell: float,
-                 named: tuple[int, int, int] | None = None, lattice: bool = False):
+                 named: tuple[int, int, int] | None = None, lattice: bool = False, self_start: bool = False):
         """named: (BiLSTM features, embedding size, identity channels) to choose the two cards by
-        their words as well (LangUNetConfig.anchor_named); None: by the feature map alone."""
+        their words as well (LangUNetConfig.anchor_named); None: by the feature map alone.
+        self_start: the start map's log-probabilities weigh in too (LangUNetConfig.anchor_self)."""
         super().__init__()
+        self.self_weight = nn.Linear(rel_features, 2) if self_start else None  # per slot
+        if self.self_weight is not None:  # adds nothing at first: a warm start predicts as before
+            nn.init.zeros_(self.self_weight.weight)
+            nn.init.zeros_(self.self_weight.bias)
         self.cell, self.lattice = cell, lattice  # lattice: the end snaps to multiples of cell
         self.anchor = nn.Conv2d(feat_channels, 2, 1)  # (B, 2 slots, H, W) logits
         self.named_attend = self.named_select = None
@@ -66,10 +73,11 @@ class AnchorEnd(nn.Module):
         self.register_buffer("steps", bins, persistent=False)  # (STEP_BINS,) board units
 
     def forward(self, feat: torch.Tensor, rel: torch.Tensor, occupied: torch.Tensor, positions: torch.Tensor,
-                hard: bool, words: tuple | None = None) -> AnchorEndOutput:
+                hard: bool, words: tuple | None = None, start_logits: torch.Tensor | None = None) -> AnchorEndOutput:
         """feat (B, C, H, W); rel (B, R); occupied (B, H, W) bool; positions (B, 2, H, W) board xy of
         the card in each cell (anything where no card is); words (with named): BiLSTM outputs
-        (B, T, 2h), token embeddings (B, T, D), token mask (B, T) and X (B, N_o, H, W)."""
+        (B, T, 2h), token embeddings (B, T, D), token mask (B, T) and X (B, N_o, H, W); start_logits
+        (with self_start) the start map's logits (B, H, W)."""
         b = feat.shape[0]
         cells = self.anchor(feat).flatten(2)  # (B, 2, HW)
         if self.named_select is not None:
@@ -77,6 +85,9 @@ class AnchorEnd(nn.Module):
             energy = self.named_attend(lstm.transpose(1, 2)).masked_fill(~token_mask[:, None, :], float("-inf"))
             e = torch.einsum("bst,btd->bsd", torch.softmax(energy, -1), emb)  # (B, 2, D) each slot's words
             cells = cells + torch.einsum("bnp,bsn->bsp", x.flatten(2), self.named_select(e))  # (B, 2, HW)
+        if self.self_weight is not None:  # the start map is trained by its own loss, not by this one
+            start_logp = torch.log_softmax(start_logits.detach().flatten(1), -1).clamp_min(SELF_FLOOR)  # (B, HW)
+            cells = cells + self.self_weight(rel)[:, :, None] * start_logp[:, None, :]
         cells = cells.masked_fill(~occupied.flatten(1)[:, None, :], float("-inf"))
         logits = torch.cat([cells, self.table(rel)[:, :, None]], -1)  # (B, 2, HW + 1)
         valid = torch.cat([occupied.flatten(1), occupied.new_ones(b, 1)], -1)  # (B, HW + 1)
@@ -140,14 +151,40 @@ def explain(candidates: torch.Tensor, valid: torch.Tensor, target: torch.Tensor,
     return p, q, bins[ar, p, q], rest.flatten(1)[ar, best]  # (rest: 0 or inf with a lattice)
 
 
+def given(candidates: torch.Tensor, valid: torch.Tensor, target: torch.Tensor, steps: torch.Tensor,
+          anchors: torch.Tensor):
+    """As `explain`, for anchors the data states (anchors (B, 2 slots, xy) board points, NaN where
+    unknown): each slot is the choice at its point, the step the bin nearest label - their mean. The
+    remainder is inf where a point is unknown or matches no choice (a card lost to a shared cell)."""
+    b = candidates.shape[0]
+    ar = torch.arange(b, device=candidates.device)
+    d = (candidates[:, None, :, :] - anchors[:, :, :, None]).abs().sum(2)  # (B, 2 slots, K)
+    d = torch.where(valid[:, None, :], d.nan_to_num(float("inf")), torch.full_like(d, float("inf")))
+    near, choice = d.min(-1)  # (B, 2)
+    p, q = choice[:, 0], choice[:, 1]
+    mid = (candidates[ar, :, p] + candidates[ar, :, q]) / 2  # (B, xy)
+    unit = float(steps[1] - steps[0])
+    bins = torch.round((target - mid - steps[0]) / unit).clamp(0, len(steps) - 1).long()  # (B, xy)
+    rest = (target - mid - steps[bins]).abs().sum(-1)  # (B,)
+    rest = torch.where((near < EXPLAINED).all(-1), rest, torch.full_like(rest, float("inf")))
+    return p, q, bins, rest
+
+
 def anchor_end_loss(out: AnchorEndOutput, heat_end: torch.Tensor, target: torch.Tensor, has_end: torch.Tensor,
-                    steps: torch.Tensor, lattice: float = 0.0) -> torch.Tensor:
+                    steps: torch.Tensor, lattice: float = 0.0, anchors: torch.Tensor | None = None) -> torch.Tensor:
     """Sum over the batch: cross-entropies towards the anchors (either slot order) and step that
     explain the label (`explain`; only where some do: a Blocks end on the board's lattice may have none), and a
     logistic loss teaching the gate which end, this or the heat map's (heat_end (B, 2): its peak
-    cell's point, as decoded at inference), is nearer the label."""
+    cell's point, as decoded at inference), is nearer the label. anchors (B, 2, 2), NaN where
+    unknown: the data's own anchors (`given`), used instead of `explain`'s where known; on a lattice
+    many cards and steps reach a label exactly, and `explain` cannot tell which the sentence meant."""
     with torch.no_grad():
         p, q, bins, rest = explain(out.candidates, out.valid, target, steps, lattice)
+        if anchors is not None and lattice == 0.0:
+            known = ~anchors.isnan().any(-1).any(-1)  # (B,)
+            gp, gq, gbins, grest = given(out.candidates, out.valid, target, steps, anchors)
+            p, q, bins, rest = (torch.where(known, gp, p), torch.where(known, gq, q),
+                                torch.where(known[:, None], gbins, bins), torch.where(known, grest, rest))
     explained = (rest < EXPLAINED).to(target.dtype)  # (B,)
     w = out.anchor_weights  # (B, 2, K)
     logs = torch.log(out.step_weights.clamp_min(1e-12))  # (B, xy, bins)

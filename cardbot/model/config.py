@@ -62,6 +62,10 @@ class LangUNetConfig:
     #                            attention per slot over the sentence, selecting identity channels), not only
     #                            from the U-Net's features, which see the start and one anchor card
     #                            ("between the 5 and the 9": the 9 is in no input map); needs end_anchor
+    anchor_self: bool = False  # the anchor end may anchor on the card being moved: each slot's cell logits get
+    #                           w * log p_start(cell), w from the relation heads (zero at first), so "move it two
+    #                           spaces right" anchors on whatever card the start map found, however it was named
+    #                           ("the second card from the left"); needs end_anchor
     anchor_gate: float = 0.0  # the anchor end is used where its gate's logit exceeds this (an inference setting,
     #                          chosen on dev: a higher bar keeps the heat map's end for sentences the gate is unsure of)
     anchor_lattice: bool = False  # the anchor end is snapped to the board's lattice (grid_cell): Blocks ends lie

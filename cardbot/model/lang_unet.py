@@ -144,10 +144,10 @@ class LangUNet(nn.Module):
         n_out = 2 + (4 if c.refine == "learned" else 0) + (2 if c.end_offset else 0)
         n_feat = c.channels + (0 if c.full_res_head else n_local)
         self.out = nn.Conv2d(n_feat, n_out, 1)
-        if (c.anchor_named or c.anchor_lattice) and not c.end_anchor:
-            raise ValueError("anchor_named and anchor_lattice need end_anchor")
+        if (c.anchor_named or c.anchor_lattice or c.anchor_self) and not c.end_anchor:
+            raise ValueError("anchor_named, anchor_lattice and anchor_self need end_anchor")
         named = (2 * c.lstm_hidden, c.embed_dim, c.n_identities) if c.anchor_named else None
-        self.anchor_end = AnchorEnd(n_feat + 2, n_rel, c.grid_cell, named, c.anchor_lattice) if c.end_anchor else None
+        self.anchor_end = AnchorEnd(n_feat + 2, n_rel, c.grid_cell, named, c.anchor_lattice, c.anchor_self) if c.end_anchor else None
         self.start_relation = (StartRelation(n_feat + 2, 2 * c.lstm_hidden, c.embed_dim, c.n_identities, c.grid_cell)
                                if c.start_relation else None)
         grid = c.grid()
@@ -174,7 +174,8 @@ class LangUNet(nn.Module):
         out = self.decode_maps(logits, o, attn, f)
         occupied, positions = cell_positions(self.centres, f, s, self.config.grid_cell)
         named = (words[0], words[1], token_mask, x) if self.config.anchor_named else None
-        a = self.anchor_end(feat, rel, occupied, positions, hard=not self.training, words=named)
+        # (anchor_self reads the start map of the scene as given, as the anchors are chosen on it)
+        a = self.anchor_end(feat, rel, occupied, positions, hard=not self.training, words=named, start_logits=o[:, 0])
         end = out.end if self.training else torch.where((a.gate_logit > self.config.anchor_gate)[:, None], a.end, out.end)
         return out._replace(end=end, anchor=a)
 

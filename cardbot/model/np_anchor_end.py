@@ -8,18 +8,19 @@ import numpy as np
 
 from .np_attention import token_attention
 
-STEP_BINS, STEP_UNIT = 19, 0.5  # as model/anchor_end.py
+STEP_BINS, STEP_UNIT, SELF_FLOOR = 19, 0.5, -30.0  # as model/anchor_end.py
 
 
 def anchor_end(p: Mapping[str, np.ndarray], feat: np.ndarray, rel: np.ndarray, s: np.ndarray, f: np.ndarray,
                centres: np.ndarray, cell: float, words: tuple | None = None,
-               lattice: bool = False, threshold: float = 0.0) -> tuple[np.ndarray, bool, float]:
+               lattice: bool = False, threshold: float = 0.0,
+               start_logits: np.ndarray | None = None) -> tuple[np.ndarray, bool, float]:
     """(end (2,) board, whether the gate chooses it over the heat map's end, the probability of
     the choice: both anchors and both steps).
 
     feat (C, H, W) the last feature map, rel (R,) the relation heads, S (1, H, W), F (2, H, W),
     centres (2, H, W) the cell centres; words (anchor_named): BiLSTM outputs (T, 2h), token
-    embeddings (T, D) and X (N_o, H, W)."""
+    embeddings (T, D) and X (N_o, H, W); start_logits (anchor_self) the start map's logits (H, W)."""
     w, b = p["anchor_end.anchor.weight"][:, :, 0, 0], p["anchor_end.anchor.bias"]  # (2, C), (2,)
     cells = np.tensordot(w, feat, axes=(1, 0)).reshape(2, -1) + b[:, None]  # (2, HW)
     if "anchor_end.named_select.weight" in p:
@@ -27,6 +28,11 @@ def anchor_end(p: Mapping[str, np.ndarray], feat: np.ndarray, rel: np.ndarray, s
         attn = token_attention(lstm, p["anchor_end.named_attend.weight"], p["anchor_end.named_attend.bias"])  # (2, T)
         select = (attn @ emb) @ p["anchor_end.named_select.weight"].T + p["anchor_end.named_select.bias"]  # (2, N_o)
         cells = cells + np.tensordot(select, x, axes=(1, 0)).reshape(2, -1)
+    if "anchor_end.self_weight.weight" in p:  # anchor_self: the card the start map found weighs in
+        z = start_logits.reshape(-1) - start_logits.max()
+        start_logp = np.maximum(z - np.log(np.exp(z).sum()), SELF_FLOOR)  # (HW,)
+        weight = p["anchor_end.self_weight.weight"] @ rel + p["anchor_end.self_weight.bias"]  # (2,)
+        cells = cells + weight[:, None] * start_logp[None, :]
     cells = np.where(s.reshape(1, -1) > 0, cells, -np.inf)  # only cells holding a card
     table = p["anchor_end.table.weight"] @ rel + p["anchor_end.table.bias"]  # (2,)
     logits = np.concatenate([cells, table[:, None]], 1)  # (2, HW + 1)

@@ -237,7 +237,7 @@ class NpLangUNet:
         if self.c.get("end_anchor"):  # one model (checked by the torch side's ensemble)
             point, chosen, confidence = anchor_end(self.states[0], feat, rel, s, f, self.centres, self.c["grid_cell"],
                                                    (states, emb, x), bool(self.c.get("anchor_lattice")),
-                                                   float(self.c.get("anchor_gate", 0.0)))
+                                                   float(self.c.get("anchor_gate", 0.0)), o[0])
             end, mass = (point, confidence) if chosen else (end, None)
         return NpOutput(points[0], end, attn, heat[0], heat[1], mass)
 

@@ -195,7 +195,7 @@ class Augmenter:
             tokens = torch.where(drop, torch.ones_like(tokens), tokens)
         return EncodedSet(tokens, batch.token_mask, batch.refs,
                           SceneTensors(pos, ident, scene.sizes, scene.mask), start, end, batch.has_end,
-                          batch.augmentable)
+                          batch.augmentable, batch.anchors)  # anchors only on rows it may not change
 
     def transposed_tokens(self, tokens: torch.Tensor) -> torch.Tensor:
         """(B, T) token ids after x <-> y, with "up" as a particle and "right" as an adverb kept apart."""

@@ -17,7 +17,9 @@ from typing import Sequence
 from ..data import Example
 from ..data.blocks import load_blocks
 from ..data.cards_blocks import as_cards
-from ..data.scenes import read_scenes, to_examples
+from ..data.cards_corpus import intent_from_json
+from ..data.cards_world import anchor_points, unique
+from ..data.scenes import SceneRecord, read_scenes, to_examples
 from ..errors import BadInput
 from ..model import card_identity
 from ..model.grid import SceneObject
@@ -28,9 +30,24 @@ CARD_SIZE_BOARD = ((63.0 / 73.0) + (88.0 / 98.0)) / 2 / 6.0
 
 
 def card_examples(path: Path | str, source: str | None = None) -> list[Example]:
-    """A scene file -> Examples in the card channels (refusal lines skipped)."""
+    """A scene file -> Examples in the card channels (refusal lines skipped), with the anchors of
+    each line's intent where it states one (`cardbot data cards` files do)."""
     path = Path(path)
-    return to_examples(read_scenes(path), CARD_SIZE_BOARD, card_identity.card_vector, source or path.name)
+    records = read_scenes(path)
+    examples = to_examples(records, CARD_SIZE_BOARD, card_identity.card_vector, source or path.name)
+    kept = [r for r in records if r.refuse is None and r.start_board is not None]  # as to_examples keeps them
+    return [replace(e, anchors_board=intent_anchors(r)) for e, r in zip(examples, kept)]
+
+
+def intent_anchors(record: SceneRecord) -> tuple[tuple[float, float], tuple[float, float]] | None:
+    """The two points a generated line's end is read from (cards_world.anchor_points), or None
+    where the line has no end or no intent (a file written by hand)."""
+    it = record.extra.get("intent")
+    if record.end_board is None or not isinstance(it, dict) or it.get("target") is None:
+        return None
+    intent = intent_from_json(it)
+    moved = unique(intent.card, record.cards)
+    return None if moved is None else anchor_points(intent.target, record.cards, moved)
 
 
 def blocks_as_card_examples(path: Path | str) -> list[Example]:

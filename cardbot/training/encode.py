@@ -22,6 +22,7 @@ class EncodedSet:
     end: torch.Tensor  # (N, 2) board units (0 where has_end is False)
     has_end: torch.Tensor  # (N,) bool
     augmentable: torch.Tensor | None = None  # (N,) bool: renumber/mirror/translate may touch it (None: all)
+    anchors: torch.Tensor | None = None  # (N, 2, 2) Example.anchors_board, NaN where unknown (None: none known)
 
     def __len__(self) -> int:
         return self.tokens.shape[0]
@@ -31,7 +32,8 @@ class EncodedSet:
         return EncodedSet(self.tokens[idx], self.token_mask[idx], self.refs[idx],
                           SceneTensors(s.positions[idx], s.identities[idx], s.sizes[idx], s.mask[idx]),
                           self.start[idx], self.end[idx], self.has_end[idx],
-                          None if self.augmentable is None else self.augmentable[idx])
+                          None if self.augmentable is None else self.augmentable[idx],
+                          None if self.anchors is None else self.anchors[idx])
 
 
 def encode_tokens(texts: Sequence[str], vocab: Vocabulary,
@@ -68,4 +70,10 @@ def encode(examples: Sequence[Example], vocab: Vocabulary, n_identities: int,
         if len(augmentable) != len(examples):
             raise ValueError(f"augmentable has {len(augmentable)} flags for {len(examples)} examples")
         aug = torch.tensor(list(augmentable), dtype=torch.bool)
-    return EncodedSet(tokens, mask, refs, scene, start, end, has_end, aug), unknown
+    anchors = None
+    if any(e.anchors_board is not None for e in examples):
+        if aug is not None and any(e.anchors_board is not None and aug[k] for k, e in enumerate(examples)):
+            raise ValueError("an example with anchors must not be augmentable (the augmenter leaves anchors as they are)")
+        nan = ((float("nan"),) * 2,) * 2
+        anchors = torch.tensor([e.anchors_board or nan for e in examples], dtype=torch.float32)  # (N, 2, 2)
+    return EncodedSet(tokens, mask, refs, scene, start, end, has_end, aug, anchors), unknown

@@ -102,7 +102,7 @@ def loss_fn(out: LangUNetOutput, batch: EncodedSet, model: LangUNet, ce_weight: 
             peak = out.heat_end.reshape(b, -1).argmax(1)  # (B,)
             heat_peak = out.end_coords.reshape(b, 2, -1)[torch.arange(b), :, peak]  # (B, 2)
         loss = loss + anchor_end_loss(out.anchor, heat_peak, batch.end, batch.has_end,
-                                      model.anchor_end.steps, lattice) / b
+                                      model.anchor_end.steps, lattice, batch.anchors) / b
     return loss
 
 
@@ -210,6 +210,8 @@ def train(train_examples: Sequence[Example], dev_examples: Sequence[Example], ou
     model = LangUNet(mcfg).to(device)
     if init is not None:
         _warm_start(model, init, init_from)
+    if augmentable is None:  # all of them, said explicitly so encode() can refuse anchors the augmenter would move
+        augmentable = [True] * len(train_examples)
     train_set, unknown_train = encode(train_examples, vocab, mcfg.n_identities, augmentable)
     dev_set, unknown_dev = encode(dev_examples, vocab, mcfg.n_identities)
     extra_sets = {name: encode(ex, vocab, mcfg.n_identities)[0] for name, ex in (extra_dev or {}).items()}
@@ -342,7 +344,8 @@ def _to(b: EncodedSet, device: torch.device) -> EncodedSet:
     if device.type == "cpu":
         return b
     return EncodedSet(b.tokens.to(device), b.token_mask.to(device), b.refs.to(device), b.scene,
-                      b.start.to(device), b.end.to(device), b.has_end.to(device), b.augmentable)
+                      b.start.to(device), b.end.to(device), b.has_end.to(device), b.augmentable,
+                      None if b.anchors is None else b.anchors.to(device))
 
 
 def _now() -> str:
