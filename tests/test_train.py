@@ -275,6 +275,32 @@ def test_distill_loss_is_the_kl_of_the_heat_maps():
     assert distill_loss(b, a, has_end).item() == pytest.approx(0.0, abs=1e-6)
     b[0, 1] += torch.randn(4, 4)
     assert distill_loss(b, a, has_end).item() > 0.01
+    assert distill_loss(b, a, has_end, rows=torch.tensor([False, True, True])).item() == pytest.approx(0.0, abs=1e-6)
+
+
+def test_a_blocks_teacher_reads_a_card_runs_words_and_number_channels(tmp_path):
+    from cardbot.errors import ConfigError
+    from cardbot.language import Vocabulary
+    from cardbot.model.checkpoint import make_checkpoint, save_checkpoint
+    from cardbot.model.lang_unet import LangUNet, LangUNetConfig
+    from cardbot.training.loop import Teacher, load_teacher
+
+    teacher_words = ("<pad>", "<unk>", "move", "block", "left", "of", "3", "7")
+    model = LangUNet(LangUNetConfig(vocab_size=len(teacher_words), n_identities=20))
+    path = tmp_path / "t.pt"
+    save_checkpoint(make_checkpoint(model, Vocabulary(teacher_words)), path)
+    card_words = Vocabulary(("<pad>", "<unk>", "card", "7", "move", "hearts", "left", "of", "3"))
+    t = load_teacher(path, card_words, torch.device("cpu"), LangUNetConfig(vocab_size=9, n_identities=26))
+    assert isinstance(t, Teacher) and t.n_identities == 20
+    assert [teacher_words[i] for i in t.token_map.tolist()] == ["<pad>", "<unk>", "block", "7", "move", "<unk>",
+                                                                 "left", "of", "3"]
+    tokens, mask = torch.tensor([[4, 2, 3, 5, 6, 7, 2, 8]]), torch.ones(1, 8, dtype=torch.bool)
+    x, s, f = torch.rand(1, 26, 13, 13), torch.rand(1, 1, 13, 13), torch.rand(1, 2, 13, 13)
+    with torch.no_grad():  # "move card 7 hearts left of card 3" read as "move block 7 <unk> left of block 3"
+        want = model.eval()(torch.tensor([[2, 3, 7, 1, 4, 5, 3, 6]]), mask, x[:, :20], s, f).logits
+        torch.testing.assert_close(t(tokens, mask, x, s, f).logits, want)
+    with pytest.raises(ConfigError, match="identity channels"):
+        load_teacher(path, card_words, torch.device("cpu"), LangUNetConfig(vocab_size=9, n_identities=13))
 
 
 @pytest.mark.slow
@@ -300,7 +326,7 @@ def test_distillation_pulls_the_model_towards_its_teacher(tmp_path):
               for k, r in runs.items()}
     assert kl["distilled"] < 0.8 * kl["plain"], kl
 
-    other = [e for e in tr if "left" not in e.instruction][:3]  # another train set: other words
-    with pytest.raises(ConfigError, match="vocabulary"):
-        train(other, dev, tmp_path / "bad" / "m.pt", tiny_config(epochs=1, distill_from=str(teacher_path),
-                                                                 distill_weight=1.0), progress=False)
+    coarse = tiny_config(epochs=1, distill_from=str(teacher_path), distill_weight=1.0,
+                         model={**tiny_config().model, "grid_width": 11, "grid_height": 11})
+    with pytest.raises(ConfigError, match="grid differs"):
+        train(tr, dev, tmp_path / "bad" / "m.pt", coarse, progress=False)

@@ -42,7 +42,9 @@ class TrainConfig:
     ema_decay: float = 0.0  # > 0: keep an exponential moving average of the weights (per step, this
     #                         decay); it is what is evaluated on dev, selected and saved (0 = off)
     grad_clip: float = 5.0
-    distill_from: str = ""  # a trained checkpoint (an ensemble, say) whose heat maps the model also learns
+    distill_from: str = ""  # a trained checkpoint (an ensemble, say) whose heat maps the model also learns, on
+    #                         the rows the augmenter may change: all of a Blocks run, the Blocks sentences of a
+    #                         card run (a Blocks teacher cannot read generated card scenes; see `Teacher`)
     distill_weight: float = 0.0  # weight of KL(teacher || model) on the start and end heat maps
     train_only: str = ""  # train only the parameters whose names start with this (e.g. "anchor_end."
     #                       to add the anchor end to a trained model and leave the rest as it was)
@@ -94,7 +96,7 @@ def loss_fn(out: LangUNetOutput, batch: EncodedSet, model: LangUNet, ce_weight: 
             at = out.end_coords.reshape(b, 2, -1).gather(2, cells[1][:, None, None].expand(b, 2, 1))[..., 0]  # (B, 2)
             loss = loss + ce_weight * ((at - batch.end).abs().sum(1) * has_end).sum() / b
     if teacher_logits is not None and distill_weight > 0:
-        loss = loss + distill_weight * distill_loss(out.logits, teacher_logits, batch.has_end)
+        loss = loss + distill_weight * distill_loss(out.logits, teacher_logits, batch.has_end, batch.augmentable)
     if out.anchor is not None:  # config.end_anchor: the second end and its gate
         lattice = model.config.grid_cell if model.config.anchor_lattice else 0.0
         b = len(batch)
@@ -106,27 +108,55 @@ def loss_fn(out: LangUNetOutput, batch: EncodedSet, model: LangUNet, ce_weight: 
     return loss
 
 
-def distill_loss(logits: torch.Tensor, teacher_logits: torch.Tensor, has_end: torch.Tensor) -> torch.Tensor:
+def distill_loss(logits: torch.Tensor, teacher_logits: torch.Tensor, has_end: torch.Tensor,
+                 rows: torch.Tensor | None = None) -> torch.Tensor:
     """Mean over the batch of KL(teacher || model) of the start map plus, where there is an end,
-    the end map; logits (B, 2, H, W) of either (log-probabilities work too: they are renormalised)."""
+    the end map; logits (B, 2, H, W) of either (log-probabilities work too: they are renormalised).
+    rows (B,) bool: only these rows count (None: all)."""
     b = logits.shape[0]
     log_p = torch.log_softmax(logits.reshape(b, 2, -1), -1)  # (B, 2, HW)
     log_t = torch.log_softmax(teacher_logits.reshape(b, 2, -1), -1)
     kl = (log_t.exp() * (log_t - log_p)).sum(-1)  # (B, 2)
-    return (kl[:, 0] + kl[:, 1] * has_end.float()).sum() / b
+    per_row = kl[:, 0] + kl[:, 1] * has_end.float()  # (B,)
+    return (per_row if rows is None else per_row * rows.float()).sum() / b
 
 
-def load_teacher(path: Path, vocab: Vocabulary, device: torch.device):
-    """The frozen teacher model of distill_from; it must read sentences with the same words."""
+# a card run's Blocks sentences read "card" where a Blocks teacher knows "block"
+_TEACHER_WORDS = {"card": "block", "cards": "blocks"}
+
+
+class Teacher(torch.nn.Module):
+    """The frozen model of distill_from, reading this run's batches: each word as the teacher's own
+    id (a card run's "card" as a Blocks model's "block"; a word it lacks as <unk>) and the first
+    of the identity channels it has (a card run's Blocks sentences use only the number channels)."""
+
+    def __init__(self, model: torch.nn.Module, token_map: torch.Tensor):
+        super().__init__()
+        self.model, self.n_identities = model, model.config.n_identities
+        self.register_buffer("token_map", token_map)  # (student vocab,) -> teacher ids
+
+    def forward(self, tokens, token_mask, x, s, f):
+        return self.model(self.token_map[tokens], token_mask, x[:, :self.n_identities], s, f)
+
+
+def load_teacher(path: Path, vocab: Vocabulary, device: torch.device, config: LangUNetConfig) -> Teacher:
+    """The frozen teacher of distill_from; it must use this run's grid and no more identity channels."""
     from ..model.checkpoint import load_model
 
     loaded = load_model(Path(path))
-    if tuple(loaded.vocab.words) != tuple(vocab.words):
-        raise ConfigError(f"distill_from {path}: its vocabulary differs from this run's; train the teacher "
-                          "on the same train set")
+    tc = loaded.model.config
+    if (tc.grid_width, tc.grid_height, tc.grid_cell) != (config.grid_width, config.grid_height, config.grid_cell):
+        raise ConfigError(f"distill_from {path}: its grid differs from this run's; a teacher's heat maps must "
+                          "cover the same cells")
+    if tc.n_identities > config.n_identities:
+        raise ConfigError(f"distill_from {path}: it reads {tc.n_identities} identity channels, this run has "
+                          f"{config.n_identities}")
+    theirs = loaded.vocab
+    known = [w if w in theirs else _TEACHER_WORDS.get(w, w) for w in vocab.words]
+    token_map = torch.tensor([theirs.id(w) if w in theirs else 1 for w in known])  # 1 = <unk>
     for p in loaded.model.parameters():
         p.requires_grad_(False)
-    return loaded.model.to(device).eval()
+    return Teacher(loaded.model.eval(), token_map).to(device).eval()
 
 
 class WeightAverage:
@@ -224,7 +254,8 @@ def train(train_examples: Sequence[Example], dev_examples: Sequence[Example], ou
     trained = [p for p in model.parameters() if p.requires_grad]
     if not trained:
         raise ConfigError(f"train_only={cfg.train_only!r} matches no parameter of the model")
-    teacher = load_teacher(Path(cfg.distill_from), vocab, device) if cfg.distill_from and cfg.distill_weight > 0 else None
+    teacher = (load_teacher(Path(cfg.distill_from), vocab, device, mcfg)
+               if cfg.distill_from and cfg.distill_weight > 0 else None)
     opt = torch.optim.Adam(trained, lr=cfg.lr, weight_decay=cfg.weight_decay)
     gen = torch.Generator().manual_seed(cfg.seed * 1000 + rank)
     epoch0, best, history, seconds = 0, -1.0, [], 0.0
@@ -344,7 +375,8 @@ def _to(b: EncodedSet, device: torch.device) -> EncodedSet:
     if device.type == "cpu":
         return b
     return EncodedSet(b.tokens.to(device), b.token_mask.to(device), b.refs.to(device), b.scene,
-                      b.start.to(device), b.end.to(device), b.has_end.to(device), b.augmentable,
+                      b.start.to(device), b.end.to(device), b.has_end.to(device),
+                      None if b.augmentable is None else b.augmentable.to(device),
                       None if b.anchors is None else b.anchors.to(device))
 
 
