@@ -330,3 +330,23 @@ def test_distillation_pulls_the_model_towards_its_teacher(tmp_path):
                          model={**tiny_config().model, "grid_width": 11, "grid_height": 11})
     with pytest.raises(ConfigError, match="grid differs"):
         train(tr, dev, tmp_path / "bad" / "m.pt", coarse, progress=False)
+
+
+def test_the_teacher_runs_only_on_the_rows_it_reads():
+    from cardbot.model.lang_unet import LangUNet, LangUNetConfig
+    from cardbot.training.loop import _teacher_logits
+
+    torch.manual_seed(0)
+    teacher = LangUNet(LangUNetConfig(vocab_size=10, channels=8, embed_dim=16, lstm_hidden=16)).eval()
+    b = 4
+    inputs = (torch.randint(1, 10, (b, 6)), torch.ones(b, 6, dtype=torch.bool), torch.rand(b, 20, 13, 13),
+              torch.rand(b, 1, 13, 13), torch.rand(b, 2, 13, 13))
+    like = torch.randn(b, 2, 13, 13)
+    with torch.no_grad():
+        full = teacher(*inputs).logits
+        rows = torch.tensor([True, False, True, False])
+        got = _teacher_logits(teacher, inputs, rows, like)
+        torch.testing.assert_close(got[rows], full[rows], atol=1e-5, rtol=1e-5)
+        assert not got[~rows].any()
+        assert not _teacher_logits(teacher, inputs, torch.zeros(b, dtype=torch.bool), like).any()
+        torch.testing.assert_close(_teacher_logits(teacher, inputs, None, like), full)

@@ -307,8 +307,8 @@ def train(train_examples: Sequence[Example], dev_examples: Sequence[Example], ou
                 out_b = net(*inputs)
                 teacher_logits = None
                 if teacher is not None:
-                    with torch.no_grad():  # the teacher sees the same augmented batch
-                        teacher_logits = teacher(*inputs).logits
+                    with torch.no_grad():  # the teacher sees the same augmented batch, on the rows it reads
+                        teacher_logits = _teacher_logits(teacher, inputs, batch.augmentable, out_b.logits)
                 loss = loss_fn(out_b, _to(batch, device), model, cfg.ce_weight, cfg.end_smoothing,
                                teacher_logits, cfg.distill_weight)
                 opt.zero_grad(set_to_none=True)
@@ -369,6 +369,19 @@ def _warm_start(model: LangUNet, ckpt: dict, path: Path) -> None:
     if missing:
         print(f"warm start from {path}: new layers {sorted({k.rsplit('.', 2)[0] for k in missing})}",
               file=sys.stderr, flush=True)
+
+
+def _teacher_logits(teacher: torch.nn.Module, inputs: tuple, rows: torch.Tensor | None,
+                    like: torch.Tensor) -> torch.Tensor:
+    """The teacher's heat-map logits for the rows distill_loss counts (zeros elsewhere: a card run's
+    generated scenes, two thirds of its batches, are not run through a Blocks teacher)."""
+    if rows is None or bool(rows.all()):
+        return teacher(*inputs).logits
+    out = torch.zeros_like(like)
+    idx = rows.nonzero()[:, 0].to(like.device)
+    if len(idx):
+        out[idx] = teacher(*(t[idx] for t in inputs)).logits
+    return out
 
 
 def _to(b: EncodedSet, device: torch.device) -> EncodedSet:
