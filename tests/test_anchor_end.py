@@ -327,9 +327,12 @@ def test_both_predict_paths_report_the_anchor_ends_mass_only_where_it_was_used(t
 def _self_model(seed: int, tta: bool = False, bias: float | None = None) -> tuple[LangUNetConfig, LangUNet]:
     torch.manual_seed(seed)
     cfg = LangUNetConfig(vocab_size=30, **{**TINY, "n_identities": 26}, end_anchor=True, anchor_named=True,
-                         start_relation=True, anchor_self=True, tta_mirror=tta)
+                         start_relation=True, anchor_self=True, anchor_context=True, tta_mirror=tta)
     model = LangUNet(cfg).eval()
-    with torch.no_grad():  # the start map's weight starts at zero: give it one so its path matters
+    with torch.no_grad():  # the new layers start at zero: give them weights so their paths matter
+        for layer in (model.anchor_end.named_select, model.anchor_end.context_select):
+            layer.weight.normal_(0.0, 2.0)
+            layer.bias.normal_(0.0, 1.0)
         model.anchor_end.self_weight.weight.normal_(0.0, 0.5)
         model.anchor_end.self_weight.bias.fill_(0.3 if bias is None else bias)
         model.anchor_end.gate.bias.fill_(5.0)
@@ -337,7 +340,7 @@ def _self_model(seed: int, tta: bool = False, bias: float | None = None) -> tupl
 
 
 @pytest.mark.parametrize("tta", [False, True])
-def test_numpy_network_matches_torch_anchoring_on_the_moved_card(tta):
+def test_numpy_network_matches_torch_anchoring_on_the_moved_card_and_slot_states(tta):
     cfg, model = _self_model(5, tta)
     ref, got = _torch_and_numpy(cfg, model, 4, 6, np.array([3, 8, 2, 15, 4, 9, 11]))
     np.testing.assert_allclose(got.end, ref.end[0].numpy(), atol=1e-5)
@@ -361,13 +364,13 @@ def test_a_heavy_start_weight_anchors_both_slots_on_the_start_maps_card():
         torch.testing.assert_close(ref.anchor.anchors[0, 0], ref.anchor.candidates[0, :, peak])
 
 
-def test_anchor_self_starts_as_the_model_it_warm_starts_from(tmp_path):
+def test_anchor_self_and_context_start_as_the_model_they_warm_start_from(tmp_path):
     from cardbot.training.loop import _warm_start
 
     torch.manual_seed(7)
     flags = dict(vocab_size=30, **{**TINY, "n_identities": 26}, end_anchor=True, anchor_named=True, start_relation=True)
     old = LangUNet(LangUNetConfig(**flags)).eval()
-    new = LangUNet(LangUNetConfig(**flags, anchor_self=True)).eval()
+    new = LangUNet(LangUNetConfig(**flags, anchor_self=True, anchor_context=True)).eval()
     _warm_start(new, {"state_dict": old.state_dict()}, tmp_path / "old.pt")
     rng = np.random.default_rng(3)
     objs = [SceneObject(tuple(rng.uniform(-0.8, 0.8, 2)), tuple(rng.random(26)), 0.15) for _ in range(6)]
@@ -378,6 +381,8 @@ def test_anchor_self_starts_as_the_model_it_warm_starts_from(tmp_path):
     assert torch.equal(a.anchor.anchor_weights, b.anchor.anchor_weights) and torch.equal(a.end, b.end)
     with pytest.raises(ValueError, match="need end_anchor"):
         LangUNet(LangUNetConfig(vocab_size=30, **TINY, anchor_self=True))
+    with pytest.raises(ValueError, match="needs anchor_named"):
+        LangUNet(LangUNetConfig(vocab_size=30, **TINY, end_anchor=True, anchor_context=True))
 
 
 def test_stated_anchors_win_where_the_label_alone_is_ambiguous():

@@ -47,10 +47,12 @@ class AnchorEndOutput(NamedTuple):
 
 class AnchorEnd(nn.Module):
     def __init__(self, feat_channels: int, rel_features: int, cell: float,
-                 named: tuple[int, int, int] | None = None, lattice: bool = False, self_start: bool = False):
+                 named: tuple[int, int, int] | None = None, lattice: bool = False, self_start: bool = False,
+                 context: bool = False):
         """named: (BiLSTM features, embedding size, identity channels) to choose the two cards by
         their words as well (LangUNetConfig.anchor_named); None: by the feature map alone.
-        self_start: the start map's log-probabilities weigh in too (LangUNetConfig.anchor_self)."""
+        self_start: the start map's log-probabilities weigh in too (LangUNetConfig.anchor_self);
+        context: with named, the BiLSTM states each slot attends to select too (anchor_context)."""
         super().__init__()
         self.self_weight = nn.Linear(rel_features, 2) if self_start else None  # per slot
         if self.self_weight is not None:  # adds nothing at first: a warm start predicts as before
@@ -65,6 +67,10 @@ class AnchorEnd(nn.Module):
             self.named_select = nn.Linear(embed_dim, n_identities)  # a slot's words -> identity channels
             nn.init.zeros_(self.named_select.weight)  # adds nothing at first: a warm start predicts as before
             nn.init.zeros_(self.named_select.bias)
+        self.context_select = nn.Linear(named[0], named[2]) if named is not None and context else None
+        if self.context_select is not None:  # zero at first, as named_select
+            nn.init.zeros_(self.context_select.weight)
+            nn.init.zeros_(self.context_select.bias)
         self.table = nn.Linear(rel_features, 2)  # per slot: the table's centre as the anchor
         self.step = nn.Linear(rel_features, 2 * STEP_BINS)  # x and y steps
         self.gate = nn.Linear(rel_features, 1)
@@ -83,8 +89,11 @@ class AnchorEnd(nn.Module):
         if self.named_select is not None:
             lstm, emb, token_mask, x = words
             energy = self.named_attend(lstm.transpose(1, 2)).masked_fill(~token_mask[:, None, :], float("-inf"))
-            e = torch.einsum("bst,btd->bsd", torch.softmax(energy, -1), emb)  # (B, 2, D) each slot's words
-            cells = cells + torch.einsum("bnp,bsn->bsp", x.flatten(2), self.named_select(e))  # (B, 2, HW)
+            attn = torch.softmax(energy, -1)  # (B, 2, T)
+            select = self.named_select(torch.einsum("bst,btd->bsd", attn, emb))  # (B, 2, N_o) each slot's words
+            if self.context_select is not None:  # and the states at them
+                select = select + self.context_select(torch.einsum("bst,btd->bsd", attn, lstm))
+            cells = cells + torch.einsum("bnp,bsn->bsp", x.flatten(2), select)  # (B, 2, HW)
         if self.self_weight is not None:  # the start map is trained by its own loss, not by this one
             start_logp = torch.log_softmax(start_logits.detach().flatten(1), -1).clamp_min(SELF_FLOOR)  # (B, HW)
             cells = cells + self.self_weight(rel)[:, :, None] * start_logp[:, None, :]

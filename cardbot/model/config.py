@@ -62,6 +62,9 @@ class LangUNetConfig:
     #                            attention per slot over the sentence, selecting identity channels), not only
     #                            from the U-Net's features, which see the start and one anchor card
     #                            ("between the 5 and the 9": the 9 is in no input map); needs end_anchor
+    anchor_context: bool = False  # the named anchors' slots also select by the BiLSTM states they attend to, not
+    #                              only by the words' embeddings: the state at "clubs" in "the queen of clubs" also
+    #                              carries "queen", so one slot binds a rank to its own suit; needs anchor_named
     anchor_self: bool = False  # the anchor end may anchor on the card being moved: each slot's cell logits get
     #                           w * log p_start(cell), w from the relation heads (zero at first), so "move it two
     #                           spaces right" anchors on whatever card the start map found, however it was named

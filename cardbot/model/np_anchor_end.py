@@ -27,6 +27,8 @@ def anchor_end(p: Mapping[str, np.ndarray], feat: np.ndarray, rel: np.ndarray, s
         lstm, emb, x = words
         attn = token_attention(lstm, p["anchor_end.named_attend.weight"], p["anchor_end.named_attend.bias"])  # (2, T)
         select = (attn @ emb) @ p["anchor_end.named_select.weight"].T + p["anchor_end.named_select.bias"]  # (2, N_o)
+        if "anchor_end.context_select.weight" in p:  # anchor_context: the states at the slot's words too
+            select = select + (attn @ lstm) @ p["anchor_end.context_select.weight"].T + p["anchor_end.context_select.bias"]
         cells = cells + np.tensordot(select, x, axes=(1, 0)).reshape(2, -1)
     if "anchor_end.self_weight.weight" in p:  # anchor_self: the card the start map found weighs in
         z = start_logits.reshape(-1) - start_logits.max()
