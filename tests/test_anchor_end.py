@@ -435,3 +435,50 @@ def test_generated_lines_state_anchors_that_reach_their_ends(tmp_path):
     assert (rest < 1e-3).float().mean() > 0.99, rest  # all but cards sharing a cell with another
     with pytest.raises(ValueError, match="must not be augmentable"):
         encode(with_end[:2], Vocabulary(("<pad>", "<unk>")), cfg.n_identities, augmentable=[True, False])
+
+
+def test_the_vote_takes_the_end_most_members_agree_on():
+    from cardbot.model.np_anchor_end import vote
+
+    a, b = np.array([0.1, 0.2], np.float32), np.array([-0.3, 0.5], np.float32)
+    end, gate, conf = vote([(a, 1.0, 0.9), (b, 3.0, 0.99), (a.copy(), -1.0, 0.6)])
+    assert end.tolist() == a.tolist() and gate == pytest.approx(1.0) and conf == pytest.approx(0.5)
+    end, _, conf = vote([(a, 0.0, 0.4), (b, 0.0, 0.8)])  # one each: the surer one
+    assert end.tolist() == b.tolist() and conf == pytest.approx(0.4)
+    end, gate, conf = vote([(a, 2.0, 0.7)])  # one model: its own
+    assert end.tolist() == a.tolist() and (gate, conf) == pytest.approx((2.0, 0.7))
+
+
+def test_an_ensemble_with_the_anchor_end_votes_alike_in_torch_and_numpy(tmp_path):
+    """Three members, two of them the same weights: where the gate opens the ensemble's end is
+    theirs; torch and numpy give the same points and mass through `predict`."""
+    from cardbot.language import Vocabulary
+    from cardbot.model.checkpoint import ensemble_checkpoint, load_model, make_checkpoint, save_checkpoint
+    from cardbot.model.predict import predict as predict_torch
+    from cardbot.model.runtime import load_inference, predict as predict_np
+
+    words = ("<pad>", "<unk>", "move", "card", "left", "of", "the", "to", "between", "and") + tuple(
+        str(k) for k in range(1, 21))
+    paths = []
+    for k, seed in enumerate((0, 1, 0)):
+        cfg = LangUNetConfig(**{**_self_model(seed)[0].to_dict(), "vocab_size": len(words)})
+        torch.manual_seed(seed)
+        model = LangUNet(cfg).eval()
+        with torch.no_grad():
+            for p in model.parameters():
+                p.mul_(3.0)
+            model.anchor_end.gate.bias.fill_(5.0)
+        paths.append(tmp_path / f"m{k}.pt")
+        save_checkpoint(make_checkpoint(model, Vocabulary(words)), paths[-1])
+    path = tmp_path / "ens.pt"
+    save_checkpoint(ensemble_checkpoint(paths), path)
+    ens, single = load_model(path), load_model(paths[0])
+    rng = np.random.default_rng(4)
+    for text in ("move card 3 to the left of card 7", "move 12 between 5 and 9", "move the 4 left"):
+        objs = [SceneObject(tuple(rng.uniform(-0.8, 0.8, 2)), tuple(rng.random(26)), 0.15) for _ in range(6)]
+        t, n, one = predict_torch(ens, text, objs), predict_np(load_inference(path), text, objs), predict_torch(single, text, objs)
+        np.testing.assert_allclose(t.end_board, n.end_board, atol=1e-4)
+        np.testing.assert_allclose(t.start_board, n.start_board, atol=1e-4)
+        assert t.end_mass == pytest.approx(n.end_mass, abs=1e-5)
+        np.testing.assert_allclose(t.end_board, one.end_board, atol=1e-5)  # two of three are this member
+        assert t.end_mass >= 2 / 3 * one.end_mass - 1e-6

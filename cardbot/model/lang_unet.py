@@ -302,13 +302,13 @@ class LangUNetEnsemble(nn.Module):
         super().__init__()
         if members < 2:
             raise ValueError("an ensemble needs at least 2 members")
-        if config.end_anchor:
-            raise ValueError("an ensemble of end_anchor models is not supported; use one model")
         self.config = config
         self.members = nn.ModuleList(LangUNet(config) for _ in range(members))
         self._stacked, self._stacked_key = None, None
 
     def forward(self, tokens, token_mask, x, s, f) -> LangUNetOutput:
+        if self.config.end_anchor:
+            return self._with_anchor_end(tokens, token_mask, x, s, f)
         if not self.training and stacked.supports(self.config):  # all members in one pass of grouped convolutions
             key = tuple((p.data_ptr(), p._version) for p in self.parameters())  # weights changed: stack again
             if key != self._stacked_key:
@@ -322,3 +322,31 @@ class LangUNetEnsemble(nn.Module):
             total = logp if total is None else total + logp
             first = first or (o, attn)
         return self.members[0].decode_maps(total / len(self.members), first[0], first[1], f)
+
+    def _with_anchor_end(self, tokens, token_mask, x, s, f) -> LangUNetOutput:
+        """The mean of the members' log heat maps, and the anchor end most members agree on (a
+        vote: the ends are exact, so members that mean the same card and step give the same point),
+        its confidence the members' probability on that end over their number; the gate is the mean
+        of theirs."""
+        if self.training:
+            raise ValueError("an ensemble with the anchor end is evaluated, never trained")
+        outs = [m(tokens, token_mask, x, s, f) for m in self.members]
+        logp = sum(torch.log_softmax(o.logits.flatten(2), -1).view_as(o.logits) for o in outs) / len(outs)
+        first = self.members[0]
+        raw = first._maps(tokens, token_mask, x, s, f)[0]  # its end offsets (end_offset) decode the mean map
+        out = first.decode_maps(logp, raw, outs[0].attention, f)
+        ends = torch.stack([o.anchor.end for o in outs])  # (M, B, 2)
+        conf = torch.stack([o.anchor.confidence for o in outs])  # (M, B)
+        same = (ends[:, None] - ends[None]).abs().amax(-1) < VOTE_TOLERANCE  # (M, M, B)
+        support = (same * conf[None]).sum(1)  # (M, B): the probability all members give to member m's end
+        pick = (same.sum(1) + support / len(outs)).argmax(0)  # (B,) most members, then most probability
+        rows = torch.arange(len(pick))
+        fields_ = [torch.stack([getattr(o.anchor, k) for o in outs])[pick, rows] for k in AnchorEndOutput._fields]
+        a = AnchorEndOutput(*fields_)._replace(
+            gate_logit=torch.stack([o.anchor.gate_logit for o in outs]).mean(0),
+            confidence=support[pick, rows] / len(outs))
+        end = torch.where((a.gate_logit > self.config.anchor_gate)[:, None], a.end, out.end)
+        return out._replace(end=end, anchor=a)
+
+
+VOTE_TOLERANCE = 1e-3  # board units: two members' anchor ends this close are the same end

@@ -13,10 +13,10 @@ STEP_BINS, STEP_UNIT, SELF_FLOOR = 19, 0.5, -30.0  # as model/anchor_end.py
 
 def anchor_end(p: Mapping[str, np.ndarray], feat: np.ndarray, rel: np.ndarray, s: np.ndarray, f: np.ndarray,
                centres: np.ndarray, cell: float, words: tuple | None = None,
-               lattice: bool = False, threshold: float = 0.0,
-               start_logits: np.ndarray | None = None) -> tuple[np.ndarray, bool, float]:
-    """(end (2,) board, whether the gate chooses it over the heat map's end, the probability of
-    the choice: both anchors and both steps).
+               lattice: bool = False,
+               start_logits: np.ndarray | None = None) -> tuple[np.ndarray, float, float]:
+    """(end (2,) board, the gate's logit (above the threshold: this end, not the heat map's), the
+    probability of the choice: both anchors and both steps).
 
     feat (C, H, W) the last feature map, rel (R,) the relation heads, S (1, H, W), F (2, H, W),
     centres (2, H, W) the cell centres; words (anchor_named): BiLSTM outputs (T, 2h), token
@@ -47,10 +47,25 @@ def anchor_end(p: Mapping[str, np.ndarray], feat: np.ndarray, rel: np.ndarray, s
         end = np.round(end / cell) * cell
     gate = float(p["anchor_end.gate.weight"][0] @ rel + p["anchor_end.gate.bias"][0])
     confidence = float(np.prod(_max_prob(logits)) * np.prod(_max_prob(step_logits)))
-    return end.astype(np.float32), gate > threshold, confidence
+    return end.astype(np.float32), gate, confidence
 
 
 def _max_prob(logits: np.ndarray) -> np.ndarray:
     """Per row, the softmax probability of the largest logit."""
     z = logits - logits.max(1, keepdims=True)
     return 1.0 / np.exp(z).sum(1)
+
+
+VOTE_TOLERANCE = 1e-3  # as LangUNetEnsemble: two members' anchor ends this close are the same end
+
+
+def vote(results: list[tuple[np.ndarray, float, float]]) -> tuple[np.ndarray, float, float]:
+    """An ensemble's anchor end from its members' (end, gate logit, confidence), as
+    LangUNetEnsemble decides it: the end most members agree on (then the most probability), its
+    confidence their probability on it over their number, the gate the mean of theirs."""
+    ends = np.stack([r[0] for r in results])  # (M, 2)
+    conf = np.array([r[2] for r in results])  # (M,)
+    same = np.abs(ends[:, None] - ends[None]).max(-1) < VOTE_TOLERANCE  # (M, M)
+    support = (same * conf[None]).sum(1)  # (M,)
+    pick = int(np.argmax(same.sum(1) + support / len(results)))
+    return ends[pick], float(np.mean([r[1] for r in results])), float(support[pick] / len(results))

@@ -12,7 +12,7 @@ from typing import Mapping, NamedTuple
 
 import numpy as np
 
-from .np_anchor_end import anchor_end
+from .np_anchor_end import anchor_end, vote
 from .np_start_relation import start_scores
 
 UNSUPPORTED: dict = {}  # config values this module does not compute
@@ -214,7 +214,7 @@ class NpLangUNet:
 
     def __call__(self, tokens: np.ndarray, x: np.ndarray, s: np.ndarray, f: np.ndarray) -> NpOutput:
         """tokens (T,) ids; X (N_o, H, W), S (1, H, W), F (2, H, W) float32."""
-        total, first = None, None
+        total, every = None, []
         for p, swaps in zip(self.states, self.swaps):
             if self.c.get("tta_mirror"):
                 logits, maps = self._mirrored(p, swaps, tokens, x, s, f)
@@ -223,8 +223,8 @@ class NpLangUNet:
                 logits = maps[0][:2].reshape(2, -1)
             logp = log_softmax(logits, -1)  # (2, HW)
             total = logp if total is None else total + logp
-            first = first or maps
-        o, attn, feat, rel, (states, emb) = first
+            every.append(maps)
+        o, attn = every[0][:2]
         prob = softmax(total / len(self.states), -1)  # (2, HW)
         coords = self._coords(f, o).reshape(2, 2, -1)  # (map, xy, HW)
         if self.c["decode"] == "softargmax":
@@ -234,11 +234,13 @@ class NpLangUNet:
             points = np.stack([coords[k, :, peak[k]] for k in range(2)])
         heat = prob.reshape(2, *x.shape[1:])
         end, mass = points[1], None
-        if self.c.get("end_anchor"):  # one model (checked by the torch side's ensemble)
-            point, chosen, confidence = anchor_end(self.states[0], feat, rel, s, f, self.centres, self.c["grid_cell"],
-                                                   (states, emb, x), bool(self.c.get("anchor_lattice")),
-                                                   float(self.c.get("anchor_gate", 0.0)), o[0])
-            end, mass = (point, confidence) if chosen else (end, None)
+        if self.c.get("end_anchor"):  # each member's, then (an ensemble) the end most of them agree on
+            point, gate, confidence = vote([
+                anchor_end(p, feat, rel, s, f, self.centres, self.c["grid_cell"], (states, emb, x),
+                           bool(self.c.get("anchor_lattice")), om[0])
+                for p, (om, _, feat, rel, (states, emb)) in zip(self.states, every)])
+            if gate > float(self.c.get("anchor_gate", 0.0)):
+                end, mass = point, confidence
         return NpOutput(points[0], end, attn, heat[0], heat[1], mass)
 
 
