@@ -17,7 +17,9 @@ the exact way:
   (Blocks ends lie on the board's lattice, not at a block plus whole steps).
 
 Training uses the soft versions (softmax-weighted anchors and steps, the gate's logit for a loss);
-inference takes the likeliest anchor, step and branch, so a right answer is exact.
+inference takes the likeliest anchor, step and branch, so a right answer is exact. The targets are
+the anchors a line states (generated card scenes carry their intent: `given`), else the choice that
+explains the label (`explain`: a Blocks sentence).
 """
 
 from __future__ import annotations
