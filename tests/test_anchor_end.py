@@ -473,6 +473,11 @@ def test_an_ensemble_with_the_anchor_end_votes_alike_in_torch_and_numpy(tmp_path
     path = tmp_path / "ens.pt"
     save_checkpoint(ensemble_checkpoint(paths), path)
     ens, single = load_model(path), load_model(paths[0])
+    from typer.testing import CliRunner
+    from cardbot.cli.app import app
+    r = CliRunner().invoke(app, ["train", "ensemble", *map(str, paths), "--anchor-gate", "0.75", "--out", str(tmp_path / "g.pt")])
+    assert r.exit_code == 0, r.output
+    assert load_model(tmp_path / "g.pt").model.config.anchor_gate == 0.75 and ens.model.config.anchor_gate == 0.0
     rng = np.random.default_rng(4)
     for text in ("move card 3 to the left of card 7", "move 12 between 5 and 9", "move the 4 left"):
         objs = [SceneObject(tuple(rng.uniform(-0.8, 0.8, 2)), tuple(rng.random(26)), 0.15) for _ in range(6)]

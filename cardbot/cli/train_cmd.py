@@ -170,6 +170,9 @@ def ensemble(
                                                  envvar="CARDBOT_BLOCKS_DIR", show_envvar=True)] = None,
     tta_mirror: Annotated[Optional[bool], typer.Option("--tta-mirror/--no-tta-mirror",
                                                        help="Average over mirrored scenes at inference.")] = None,
+    anchor_gate: Annotated[Optional[float], typer.Option("--anchor-gate", help="Anchor-end models: use the anchor end "
+                                                         "where the members' mean gate logit exceeds this "
+                                                         "(choose it on dev).")] = None,
 ) -> None:
     """Average several trained Lang-UNets into one checkpoint (mean of their log heat maps)."""
     import torch
@@ -177,7 +180,7 @@ def ensemble(
     from ..model.checkpoint import ensemble_checkpoint, load_model, save_checkpoint
 
     torch.set_num_threads(1)
-    overrides = {} if tta_mirror is None else {"tta_mirror": tta_mirror}
+    overrides = {k: v for k, v in (("tta_mirror", tta_mirror), ("anchor_gate", anchor_gate)) if v is not None}
     ckpt = ensemble_checkpoint(list(checkpoints), **overrides)
     if data is not None:
         from ..data.blocks import load_blocks, split_path

@@ -131,12 +131,12 @@ def load_model(path: Path) -> LoadedModel:
 
 
 # inference-only fields that may differ between the members of an ensemble (they are unified)
-_INFERENCE_FIELDS = {"decode", "tta_mirror"}
+_INFERENCE_FIELDS = {"decode", "tta_mirror", "anchor_gate"}
 
 
 def ensemble_checkpoint(paths: list[Path], **overrides) -> dict:
     """One checkpoint averaging several trained ones (same architecture and vocabulary).
-    `overrides` set inference-only config fields (decode, tta_mirror) for the whole ensemble."""
+    `overrides` set inference-only config fields (decode, tta_mirror, anchor_gate) for the whole ensemble."""
     if len(paths) < 2:
         raise WeightsError("an ensemble needs at least two checkpoints")
     bad = set(overrides) - _INFERENCE_FIELDS
