@@ -487,3 +487,31 @@ def test_an_ensemble_with_the_anchor_end_votes_alike_in_torch_and_numpy(tmp_path
         assert t.end_mass == pytest.approx(n.end_mass, abs=1e-5)
         np.testing.assert_allclose(t.end_board, one.end_board, atol=1e-5)  # two of three are this member
         assert t.end_mass >= 2 / 3 * one.end_mass - 1e-6
+
+
+def test_the_loss_trains_towards_the_stated_anchors_where_they_are_known():
+    """The same output, scored against "between cards 0 and 2" on a lattice: sure of that pair,
+    it has a small loss with the anchors stated and a large one without (explain() wants another
+    choice); a row without stated anchors (NaN) is scored as explain() says."""
+    from cardbot.model.anchor_end import AnchorEndOutput, anchor_end_loss
+
+    cards = torch.tensor([[-2 * P, 0.0], [0.0, P], [2 * P, 0.0]])
+    cand = torch.cat([cards, torch.zeros(1, 2)]).T[None]  # (1, xy, 4)
+    valid = torch.ones(1, 4, dtype=torch.bool)
+    steps = (torch.arange(STEP_BINS) - (STEP_BINS - 1) / 2) * 0.5 * P
+    w = torch.full((1, 2, 4), 1e-4)
+    w[0, 0, 0] = w[0, 1, 2] = 1.0  # slot 1 on card 0, slot 2 on card 2
+    w = w / w.sum(-1, keepdim=True)
+    sw = torch.full((1, 2, STEP_BINS), 1e-4)
+    sw[0, :, (STEP_BINS - 1) // 2] = 1.0  # no step
+    sw = sw / sw.sum(-1, keepdim=True)
+    target = torch.zeros(1, 2)
+    out = AnchorEndOutput(target, torch.zeros(1), w, sw, cand, valid, torch.zeros(1, 2, 2), torch.zeros(1, 2),
+                          torch.ones(1))
+    has_end, heat = torch.ones(1, dtype=torch.bool), torch.full((1, 2), 0.5)
+    stated = torch.stack([cards[0], cards[2]])[None]
+    with_anchors = anchor_end_loss(out, heat, target, has_end, steps, anchors=stated)
+    without = anchor_end_loss(out, heat, target, has_end, steps)
+    unknown = anchor_end_loss(out, heat, target, has_end, steps, anchors=torch.full((1, 2, 2), float("nan")))
+    assert float(with_anchors) < 1.0 < float(without)
+    assert float(unknown) == pytest.approx(float(without))
