@@ -99,3 +99,22 @@ def test_empty_and_missing_files(tmp_path):
     binary.write_bytes(b"\xff\xfe\x00")
     with pytest.raises(SceneFileError, match="not UTF-8"):
         read_scenes(binary)
+
+
+def test_the_hand_typed_examples_agree_with_the_rule_based_solver():
+    """examples/scenes/hand-typed.jsonl was labelled by hand; the solver (which never saw those labels)
+    gives the same start and end on every line it can answer."""
+    from cardbot.data.cards_solver import solve
+
+    records = read_scenes(SAMPLE.with_name("hand-typed.jsonl"))
+    answered = 0
+    for r in records:
+        a = solve(r.instruction, r.cards)
+        if a is None:
+            continue
+        answered += 1
+        assert a.start == pytest.approx(r.start_board, abs=1e-3), r.instruction
+        assert (a.end is None) == (r.end_board is None), r.instruction
+        if a.end is not None:
+            assert a.end == pytest.approx(r.end_board, abs=1e-3), r.instruction
+    assert len(records) == 21 and answered >= 20
