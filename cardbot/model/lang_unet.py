@@ -22,6 +22,7 @@ import torch.nn.functional as F
 from .anchor_end import AnchorEnd, AnchorEndOutput, cell_positions
 from . import stacked
 from .config import LangUNetConfig
+from .np_anchor_end import VOTE_TOLERANCE  # one tolerance for both runtimes' vote
 from .start_relation import StartRelation
 
 __all__ = ["LangUNet", "LangUNetConfig", "LangUNetEnsemble", "LangUNetOutput"]
@@ -347,6 +348,3 @@ class LangUNetEnsemble(nn.Module):
             confidence=support[pick, rows] / len(outs))
         end = torch.where((a.gate_logit > self.config.anchor_gate)[:, None], a.end, out.end)
         return out._replace(end=end, anchor=a)
-
-
-VOTE_TOLERANCE = 1e-3  # board units: two members' anchor ends this close are the same end

@@ -56,7 +56,7 @@ def _max_prob(logits: np.ndarray) -> np.ndarray:
     return 1.0 / np.exp(z).sum(1)
 
 
-VOTE_TOLERANCE = 1e-3  # as LangUNetEnsemble: two members' anchor ends this close are the same end
+VOTE_TOLERANCE = 1e-3  # board units: two members' anchor ends this close are the same end (LangUNetEnsemble too)
 
 
 def vote(results: list[tuple[np.ndarray, float, float]]) -> tuple[np.ndarray, float, float]:
