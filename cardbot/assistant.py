@@ -49,6 +49,7 @@ class AssistantConfig:
     frame_size_px: tuple[int, int] = (1280, 720)
     arm_from_default: bool = True  # the arm was not configured (dry-run by default: say so)
     min_pick_mass: float = ip.MIN_PICK_MASS
+    min_place_confidence: float = ip.MIN_ANCHOR_END_CONFIDENCE  # an anchor end's probability, below it: refuse
     sim_time_scale: float = 50.0  # simulated arm speed-up
     align_place: bool = True  # snap the model's place to the cards' layout when it is close (interpret.align_place)
     card_size_mm: tuple[float, float] = (63.0, 88.0)
@@ -311,7 +312,8 @@ class Assistant:
                                 self.config.min_pick_mass)
         det = detections[choice.index]
         pick = Pick(det.card, tuple(det.center_px), tuple(det.center_mm), choice.mass, choice.index)
-        spot = ip.place_point(out.end_board, out.heat_end, grid, self.calibration.pitch_mm, mass=out.end_mass)
+        spot = ip.place_point(out.end_board, out.heat_end, grid, self.calibration.pitch_mm, mass=out.end_mass,
+                              min_confidence=self.config.min_place_confidence)
         target_mm, aligned = spot.target_mm, 0.0
         if self.config.align_place:
             centers = np.array([d.center_mm for d in detections], dtype=np.float64).reshape(-1, 2)

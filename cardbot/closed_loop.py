@@ -87,6 +87,7 @@ class Summary:
     impossible_refused_rightly: int = 0  # ... refused because the card is not there or several fit
     by_kind: dict = field(default_factory=dict)  # the by_source counts per kind of instruction
     refusal_kinds: dict = field(default_factory=dict)  # unjustified refusals per check that refused
+    moved_wrongly: int = 0  # of instructions that could be done: a card was moved, but the wrong one or > 10 mm off
 
     def to_json(self) -> dict:
         return {"trials": self.trials, "pick_rate": round(self.pick_rate, 4),
@@ -95,7 +96,7 @@ class Summary:
                 "refusals": self.refusals, "faults": self.faults, "impossible": self.impossible,
                 "impossible_refused": self.impossible_refused,
                 "impossible_refused_rightly": self.impossible_refused_rightly, "by_source": self.by_source,
-                "by_kind": self.by_kind, "refusal_kinds": self.refusal_kinds}
+                "by_kind": self.by_kind, "refusal_kinds": self.refusal_kinds, "moved_wrongly": self.moved_wrongly}
 
 
 def summarise(results: list[TrialResult]) -> Summary:
@@ -109,7 +110,8 @@ def summarise(results: list[TrialResult]) -> Summary:
                    sum(r.outcome == "fault" for r in results) + sum(r.outcome == "fault" for r in bad),
                    _counts(results, lambda t: t.source), len(bad), sum(r.outcome == "refused" for r in bad),
                    sum(r.outcome == "refused" and r.refusal_kind in RIGHT_REFUSALS for r in bad),
-                   _counts(results, lambda t: t.kind or "?"), dict(refusal_kinds.most_common()))
+                   _counts(results, lambda t: t.kind or "?"), dict(refusal_kinds.most_common()),
+                   sum(r.outcome == "placed" and not r.within_10mm for r in results))
 
 
 def _counts(results: list[TrialResult], key: Callable[[Trial], str]) -> dict:

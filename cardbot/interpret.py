@@ -31,6 +31,10 @@ MAX_CHARS = 400  # an instruction longer than this is not an instruction
 DEFAULT_MAX_TOKENS = 60  # the Blocks corpus's longest sentences are about this long
 MIN_PICK_MASS = 0.5  # share of the start map that must lie on the chosen card
 MIN_PLACE_MASS = 0.05  # below this the end map is spread everywhere: the model has no idea
+# an anchor end's own probability (for an ensemble: the members' support for the end they vote for) below
+# which the place is refused. Chosen on cards dev (session 12), counting a card put in the wrong place as two
+# refusals (the user has to put it back and say it again): 0.05 / 0.3 / 0.4 / 0.5 cost 44 / 37 / 36 / 40.
+MIN_ANCHOR_END_CONFIDENCE = 0.4
 CELL_RADIUS = 1.0  # cells within this many cell sides of a card count as the card's
 
 _RANK_WORDS = {"ace": "A", "aces": "A", "jack": "J", "jacks": "J", "queen": "Q", "queens": "Q",
@@ -268,16 +272,22 @@ class PlaceChoice:
 
 
 def place_point(end_board: Sequence[float], heat_end: np.ndarray, grid, pitch_mm: tuple[float, float],
-                min_mass: float = MIN_PLACE_MASS, mass: float | None = None) -> PlaceChoice:
-    """The model's end point in table mm; InterpretRefusal when the end map has no clear peak.
+                min_mass: float = MIN_PLACE_MASS, mass: float | None = None,
+                min_confidence: float = MIN_ANCHOR_END_CONFIDENCE) -> PlaceChoice:
+    """The model's end point in table mm; InterpretRefusal when the model is unsure of it.
 
     mass: how sure the model is of the point when it did not come from the end map (an anchor
-    end: model/anchor_end.py); otherwise the end map's share near the point."""
+    end: model/anchor_end.py), refused below min_confidence; otherwise the end map's share near
+    the point, refused below min_mass."""
     from .geometry import board_to_table
 
     point = np.asarray(end_board, dtype=np.float64).reshape(1, 2)  # (1, 2)
     if not np.all(np.isfinite(point)):
         raise InterpretRefusal("the model gave no usable place (not a number); try rephrasing", kind="place_unsure")
+    if mass is not None and mass < min_confidence:
+        raise InterpretRefusal(f"I am not sure where to put it: the model is {mass:.0%} sure of its best spot "
+                               f"({min_confidence:.0%} needed); say where more plainly, e.g. \"one space left of "
+                               "the 3\"", kind="place_unsure")
     if mass is None:
         mass = float(object_masses(heat_end, grid.centres_x_np(), grid.centres_y_np(), grid.cell, point)[0])
     if mass < min_mass:

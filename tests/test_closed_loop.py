@@ -81,7 +81,7 @@ def test_summary_counts():
           TrialResult(dataclasses.replace(t, moved="", impossible="two fit"), "refused", refusal="too far",
                       refusal_kind="plan:task_area")]  # refused, but not because two cards fit
     s = summarise(rs)
-    assert (s.trials, s.refusals, s.faults) == (6, 2, 1)
+    assert (s.trials, s.refusals, s.faults, s.moved_wrongly) == (6, 2, 1, 2)  # 12 mm off, and the wrong card
     assert s.pick_rate == pytest.approx(2 / 6) and s.place_within_10mm == pytest.approx(1 / 6)
     assert s.median_error_mm == pytest.approx(7.0)  # right card only: 2 and 12
     assert s.by_source["blocks"]["trials"] == 1 and (s.impossible, s.impossible_refused) == (2, 2)

@@ -140,6 +140,12 @@ def test_place_point_maps_board_to_table_mm():
     with pytest.raises(ip.InterpretRefusal, match="where to put it") as info:
         ip.place_point((1 / 6, -1 / 6), heat_at([((1 / 6, -1 / 6), 0.8)]), GRID, pitch, mass=0.01)
     assert info.value.kind == "place_unsure"
+    # the anchor end's threshold is its own: a clear end map does not save an unsure anchor end
+    with pytest.raises(ip.InterpretRefusal, match="35% sure") as info:
+        ip.place_point((1 / 6, -1 / 6), heat_at([((1 / 6, -1 / 6), 0.8)]), GRID, pitch, mass=0.35)
+    assert info.value.kind == "place_unsure"
+    assert ip.place_point((0.0, 0.0), flat, GRID, pitch, mass=0.35, min_confidence=0.3).mass == pytest.approx(0.35)
+    assert ip.place_point((0.0, 0.0), flat, GRID, pitch, mass=ip.MIN_ANCHOR_END_CONFIDENCE).target_mm == (0.0, 0.0)
 
 
 def test_stack_words():

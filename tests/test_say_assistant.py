@@ -152,3 +152,22 @@ def test_camera_gone_mid_run_is_one_clear_error_and_nothing_moves(home, tmp_path
             image.unlink()
         with pytest.raises(CameraUnavailable, match=str(folder.name)):
             bot.say(INSTRUCTION)
+
+
+@needs_weights
+def test_an_unsure_place_is_refused_with_the_models_own_confidence(home):
+    """The anchor end's confidence reaches interpret: the same instruction plans with the threshold at
+    0 and is refused as place_unsure with it above 1, nothing moved."""
+    from cardbot.planner import card_name
+
+    with Assistant(AssistantConfig(camera="sim:8", weights=str(WEIGHTS), min_place_confidence=0.0)) as bot:
+        codes = [d.card for d in bot.detect(bot.capture()) if d.card != "unknown"]
+        tries = [f"move the {card_name(c)} one space {way}" for c in codes for way in ("up", "down", "left", "right")]
+        results = ((t, bot.say(t)) for t in tries)
+        instruction, sure = next(((t, r) for t, r in results if r.refusal is None), (None, None))
+    assert sure is not None, "no one-space move on this deal plans at all"
+    assert sure.place is not None and sure.place.by_anchor
+    with Assistant(AssistantConfig(camera="sim:8", weights=str(WEIGHTS), min_place_confidence=1.01)) as bot:
+        unsure = bot.say(instruction)
+    assert unsure.refusal_kind == "place_unsure" and "sure of its best spot" in unsure.refusal
+    assert unsure.result["moved"] is False

@@ -59,7 +59,7 @@ def closed_loop(
     out.print(f"{summary.trials} trials (seed {seed}): right card {summary.pick_rate:.1%}, placed within 10 mm "
               f"{summary.place_within_10mm:.1%}, median error "
               f"{'-' if summary.median_error_mm is None else f'{summary.median_error_mm:.1f} mm'}, "
-              f"refused {summary.refusals}, faults {summary.faults}; impossible instructions refused "
+              f"refused {summary.refusals}, moved wrongly {summary.moved_wrongly}, faults {summary.faults}; impossible instructions refused "
               f"{summary.impossible_refused}/{summary.impossible} ({summary.impossible_refused_rightly} for the right "
               f"reason)  ({wall_s:.0f} s)", markup=False)
 
@@ -141,6 +141,7 @@ def _write_report(path: Path, summary, results, shown, image, trials, seed, bloc
              f"| placed within 10 mm | {s.place_within_10mm:.1%} | >= 97 % |",
              f"| median placement error | {'-' if s.median_error_mm is None else f'{s.median_error_mm:.2f} mm'} | <= 3 mm |",
              f"| refusals of instructions that could be done | {s.refusals} | 0 (each is unjustified) |",
+             f"| cards moved wrongly (the wrong card, or more than 10 mm off) | {s.moved_wrongly} | 0 |",
              f"| impossible instructions refused | {s.impossible_refused} / {s.impossible} | all |",
              f"| ... refused for the right reason (card not there, or several fit) | {s.impossible_refused_rightly} "
              f"/ {s.impossible} | all |",
