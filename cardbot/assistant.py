@@ -28,6 +28,7 @@ from . import interpret as ip
 from .calibration import Calibration, CalibrationError, resolve_calibration
 from .camera import Frame, parse_sim_seed
 from .errors import BadInput, CardbotError
+from .model.runtime import head_names
 from .paths import weights_dir
 from .planner import Plan, PlanRow, Refusal, card_name, limits_for, placement_error, plan_pick_place, plan_to_rows, \
     table_card
@@ -89,6 +90,7 @@ class ModelOutput:
     heat_end: np.ndarray  # (H, W)
     positions_board: np.ndarray  # (N, 2): the cards as the model saw them
     end_mass: float | None = None  # the anchor end's probability, when the model placed by its anchor end
+    head_names: tuple[str, ...] = ()  # what each attention head is for (model.runtime.head_names)
 
 
 @dataclass(frozen=True)
@@ -303,7 +305,9 @@ class Assistant:
         objects = [SceneObject((float(x), float(y)), self.encoding.vector(d.card), size, d.card)
                    for d, (x, y) in zip(detections, positions)]
         p = predict(self.loaded, reading.read_as, objects)
-        return ModelOutput(p.start_board, p.end_board, p.attention, p.heat_start, p.heat_end, positions, p.end_mass)
+        c = self.loaded.model.config
+        return ModelOutput(p.start_board, p.end_board, p.attention, p.heat_start, p.heat_end, positions, p.end_mass,
+                           head_names(c.heads, c.second_anchor))
 
     def interpret(self, out: ModelOutput, detections: tuple) -> tuple[Pick, Place]:
         grid = self.loaded.model.config.grid()

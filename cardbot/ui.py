@@ -36,8 +36,10 @@ def cards_table(detections: Sequence, pick_index: int | None = None) -> Table:
     return table
 
 
-def attention_text(tokens: Sequence[str], attention: np.ndarray, unknown: Sequence[str] = ()) -> Text:
-    """Tokens coloured by their strongest head; attention (heads, T). Unknown words struck through."""
+def attention_text(tokens: Sequence[str], attention: np.ndarray, unknown: Sequence[str] = (),
+                   names: Sequence[str] = ()) -> Text:
+    """Tokens coloured by their strongest head; attention (heads, T). Unknown words struck through.
+    names: what each head is for (model.runtime.head_names); by default as if no second anchor."""
     att = np.asarray(attention, dtype=np.float64)  # (heads, T)
     text = Text()
     for k, tok in enumerate(tokens):
@@ -49,7 +51,7 @@ def attention_text(tokens: Sequence[str], attention: np.ndarray, unknown: Sequen
         text.append(tok, style=style)
         text.append(" ")
     text.append("\n")
-    for h, name in enumerate(head_names(att.shape[0])):
+    for h, name in enumerate(names or head_names(att.shape[0])):
         top = int(att[h].argmax())
         text.append(f"  {name}", style=HEAD_STYLES[h % len(HEAD_STYLES)])
         text.append(f": '{tokens[top]}' ({att[h, top]:.0%})")

@@ -79,7 +79,8 @@ def test_stages_in_dry_run(home):
         r = bot.say(f"move the {card_name(code)} up")
         assert r.pick is None or r.pick.card == code
         assert r.model.heat_start.shape == (13, 13)
-        assert r.model.attention.shape[0] == bot.loaded.model.config.heads
+        assert r.model.attention.shape[0] == bot.loaded.model.config.heads == len(r.model.head_names)
+        assert ("second anchor" in r.model.head_names) == bot.loaded.model.config.second_anchor
         assert r.result["moved"] is False and any("dry run" in n for n in r.notes)
         with pytest.raises(dataclasses.FrozenInstanceError):
             r.refusal = "x"
@@ -171,3 +172,15 @@ def test_an_unsure_place_is_refused_with_the_models_own_confidence(home):
         unsure = bot.say(instruction)
     assert unsure.refusal_kind == "place_unsure" and "sure of its best spot" in unsure.refusal
     assert unsure.result["moved"] is False
+
+
+def test_head_names_follow_the_second_anchor():
+    from cardbot.model.runtime import head_names
+    from cardbot.ui import attention_text
+
+    assert head_names(4) == ("start object", "anchor object", "relation 1", "relation 2")
+    assert head_names(7, second_anchor=True) == ("start object", "anchor object", "second anchor", "relation 1",
+                                                 "relation 2", "relation 3", "relation 4")
+    att = np.array([[1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 0, 0], [0, 1, 0]], dtype=float)  # (heads, T)
+    shown = attention_text(["move", "the", "5"], att, names=head_names(5, second_anchor=True)).plain
+    assert "second anchor: '5'" in shown and "relation 2: 'the'" in shown

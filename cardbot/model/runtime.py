@@ -23,9 +23,11 @@ from .np_lang_unet import NpLangUNet, supports
 
 
 
-def head_names(n_heads: int) -> tuple[str, ...]:
-    """What each attention head is for: the object to move, the anchor, then the relation."""
-    return ("start object", "anchor object", *[f"relation {k}" for k in range(1, n_heads - 1)])
+def head_names(n_heads: int, second_anchor: bool = False) -> tuple[str, ...]:
+    """What each attention head is for: the object to move, the anchor (and with `second_anchor`
+    the second one, LangUNetConfig.second_anchor: head 2), then the relation."""
+    anchors = ("anchor object", "second anchor") if second_anchor else ("anchor object",)
+    return ("start object", *anchors, *[f"relation {k}" for k in range(1, n_heads - len(anchors))])
 
 
 @dataclass(frozen=True)
