@@ -59,7 +59,8 @@ def closed_loop(
     out.print(f"{summary.trials} trials (seed {seed}): right card {summary.pick_rate:.1%}, placed within 10 mm "
               f"{summary.place_within_10mm:.1%}, median error "
               f"{'-' if summary.median_error_mm is None else f'{summary.median_error_mm:.1f} mm'}, "
-              f"refused {summary.refusals}, moved wrongly {summary.moved_wrongly}, faults {summary.faults}; impossible instructions refused "
+              f"refused {summary.refusals}, moved wrongly {summary.moved_wrongly}, faults {summary.faults}; "
+              f"impossible instructions refused "
               f"{summary.impossible_refused}/{summary.impossible} ({summary.impossible_refused_rightly} for the right "
               f"reason)  ({wall_s:.0f} s)", markup=False)
 
