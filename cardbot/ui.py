@@ -17,7 +17,6 @@ import numpy as np
 from rich.table import Table
 from rich.text import Text
 
-from .model.runtime import head_names
 from .planner import card_name
 
 HEAD_STYLES = ("bold green", "bold magenta", "bold cyan", "bold yellow", "bold blue", "bold red")  # start, anchor, relations
@@ -36,10 +35,10 @@ def cards_table(detections: Sequence, pick_index: int | None = None) -> Table:
     return table
 
 
-def attention_text(tokens: Sequence[str], attention: np.ndarray, unknown: Sequence[str] = (),
-                   names: Sequence[str] = ()) -> Text:
+def attention_text(tokens: Sequence[str], attention: np.ndarray, names: Sequence[str],
+                   unknown: Sequence[str] = ()) -> Text:
     """Tokens coloured by their strongest head; attention (heads, T). Unknown words struck through.
-    names: what each head is for (model.runtime.head_names); by default as if no second anchor."""
+    names: what each head is for (model.runtime.head_names, which needs the model's config)."""
     att = np.asarray(attention, dtype=np.float64)  # (heads, T)
     text = Text()
     for k, tok in enumerate(tokens):
@@ -51,7 +50,7 @@ def attention_text(tokens: Sequence[str], attention: np.ndarray, unknown: Sequen
         text.append(tok, style=style)
         text.append(" ")
     text.append("\n")
-    for h, name in enumerate(names or head_names(att.shape[0])):
+    for h, name in enumerate(names):
         top = int(att[h].argmax())
         text.append(f"  {name}", style=HEAD_STYLES[h % len(HEAD_STYLES)])
         text.append(f": '{tokens[top]}' ({att[h, top]:.0%})")

@@ -182,5 +182,5 @@ def test_head_names_follow_the_second_anchor():
     assert head_names(7, second_anchor=True) == ("start object", "anchor object", "second anchor", "relation 1",
                                                  "relation 2", "relation 3", "relation 4")
     att = np.array([[1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 0, 0], [0, 1, 0]], dtype=float)  # (heads, T)
-    shown = attention_text(["move", "the", "5"], att, names=head_names(5, second_anchor=True)).plain
+    shown = attention_text(["move", "the", "5"], att, head_names(5, second_anchor=True)).plain
     assert "second anchor: '5'" in shown and "relation 2: 'the'" in shown

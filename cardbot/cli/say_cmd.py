@@ -145,8 +145,8 @@ def show_result(result, as_json: bool) -> None:
     if result.detections:
         out.print(cards_table(result.detections, result.pick.index if result.pick else None))
     if result.model is not None and result.reading is not None:
-        out.print(attention_text(result.reading.tokens, result.model.attention, result.reading.unknown,
-                                 result.model.head_names))
+        out.print(attention_text(result.reading.tokens, result.model.attention, result.model.head_names,
+                                 result.reading.unknown))
     for line in pick_place_lines(result):
         out.print(line, markup=False)
     if result.refusal:
