@@ -210,6 +210,8 @@ class Assistant:
         self.calibration, note = _calibration(self.config, self.source, self.world)
         self.notes.append(note)
         if seed is not None:
+            from .sim.tabletop import reachable_deal
+
             self.source.scene = reachable_deal(seed, self.calibration, self.source.camera)
             self.notes.append(f"table: the virtual tabletop's deal {seed}, inside the arm's task area "
                               f"(another deal: --camera sim:N)")
@@ -469,35 +471,6 @@ def _sim_world(seed: int, width_px: int, height_px: int, time_scale: float):
     from .sim.world import SimWorld
 
     return SimWorld(seed, default_camera(width_px, height_px), time_scale=time_scale)
-
-
-def reachable_deal(seed: int, cal: Calibration, camera):
-    """The seed's table with a few cards laid out as a person would for the arm: on slots one card
-    pitch apart inside the calibration's task area, some slots left free, so "left of", "above"
-    and the like have somewhere to go (`cardbot detect --camera sim:N` deals over the whole view)."""
-    from .cards import ALL_CODES
-    from .sim.scene import CardPlacement
-    from .sim.tabletop import random_scene
-
-    area = np.asarray(cal.task_area_mm, dtype=np.float64)  # (K, 2)
-    lo, hi = area.min(axis=0), area.max(axis=0)
-    centre, pitch = (lo + hi) / 2, np.asarray(cal.pitch_mm, dtype=np.float64)
-    half_slots = np.floor((hi - lo) / 2 / pitch + 1e-9).astype(int)  # slots either side of the centre, per axis
-    slots = [centre + pitch * np.array([i, j]) for i in range(-half_slots[0], half_slots[0] + 1)
-             for j in range(-half_slots[1], half_slots[1] + 1)]
-    if half_slots[1] == 0 and len(slots) < 4:  # a shallow area: one row
-        slots = [centre + pitch * np.array([i, 0]) for i in range(-half_slots[0], half_slots[0] + 1)]
-    if half_slots[1] >= 0 and (hi - lo)[1] >= pitch[1]:  # two rows fit: put them half a pitch either side
-        slots = [centre + pitch * np.array([i, j - 0.5]) for i in range(-half_slots[0], half_slots[0] + 1)
-                 for j in (0, 1)]
-    rng = np.random.default_rng([seed, 0xDEA1])
-    n = int(min(len(slots) - 2, rng.integers(3, 5))) if len(slots) > 3 else len(slots)
-    chosen = rng.choice(len(slots), size=max(n, 1), replace=False)
-    codes = rng.choice(len(ALL_CODES), size=len(chosen), replace=False)
-    cards = [CardPlacement(ALL_CODES[int(k)], tuple(float(v) for v in slots[int(i)] + rng.uniform(-4, 4, 2)),
-                           float(rng.normal(0.0, 3.0))) for i, k in zip(chosen, codes)]
-    table = random_scene(seed, layout="scatter", camera=camera, cut_probability=0.0)
-    return table.with_cards(cards)
 
 
 def _calibration(config: AssistantConfig, source, world) -> tuple[Calibration, str]:

@@ -36,7 +36,7 @@ def sim_frame():
 
 
 def test_json_on_the_virtual_tabletop_matches_the_truth(sim_frame):
-    r = runner.invoke(app, ["detect", "--camera", "sim:11", "--json"])
+    r = runner.invoke(app, ["detect", "--camera", "sim:11", "--json", "--whole-view"])  # sim_frame's crowded deal
     assert r.exit_code == 0, r.output
     items = json.loads(r.stdout)
     _check_schema(items, calibrated=True)
@@ -48,6 +48,24 @@ def test_json_on_the_virtual_tabletop_matches_the_truth(sim_frame):
         assert np.hypot(*(np.subtract(d["center_px"], t.center_px))) < 2.0
         assert np.hypot(*(np.subtract(d["center_mm"], cal.px_to_table([t.center_px])[0]))) < 1.5
     assert "shipped for the virtual tabletop" in r.stderr
+
+
+def test_the_virtual_tabletop_shows_the_table_say_acts_on():
+    """Without --whole-view, detect lists the arm-reachable deal that `say --camera sim:N` uses
+    (test_say_cli checks that both list the same cards)."""
+    from cardbot.sim.tabletop import reachable_deal
+
+    r = runner.invoke(app, ["detect", "--camera", "sim:11", "--json"])
+    assert r.exit_code == 0, r.output
+    cal = load_calibration(virtual_tabletop_calibration_path())
+    with open_source("sim:11") as src:
+        src.scene = reachable_deal(11, cal, src.camera)
+        truth = src.read().truth
+    items = json.loads(r.stdout)
+    assert sorted(d["card"] for d in items) == sorted(c.code for c in truth.cards)
+    whole = runner.invoke(app, ["detect", "--camera", "sim:11", "--json", "--whole-view"])
+    assert len(json.loads(whole.stdout)) > len(items)  # the crowded deal is another table
+    assert "the cards `say` sees" in r.stderr and "--whole-view" in whole.stderr
 
 
 def test_table_and_overlay_from_an_image_file(tmp_path, sim_frame):

@@ -8,11 +8,10 @@ import pytest
 
 from cardbot.arm import protocol as p
 from cardbot.arm.base import ArmAlarm
-from cardbot.assistant import Assistant, AssistantConfig, default_weights_path, reachable_deal, \
-    virtual_calibration
+from cardbot.assistant import Assistant, AssistantConfig, default_weights_path, virtual_calibration
 from cardbot.errors import BadInput
 from cardbot.sim.dobot_faults import Faults
-from cardbot.sim.tabletop import default_camera
+from cardbot.sim.tabletop import default_camera, reachable_deal
 from test_say_cli import WEIGHTS, needs_weights
 
 INSTRUCTION = "move the 5 a little to the right"

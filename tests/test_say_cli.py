@@ -86,6 +86,16 @@ def interactions(home: Path) -> list[tuple]:
 
 
 @needs_weights
+def test_say_and_detect_see_the_same_virtual_table(home):
+    """A new user runs `cardbot detect`, then names a card it listed: say must see that table."""
+    said = json.loads(run("say", "move the 5 one space left", "--json").stdout.strip().splitlines()[-1])
+    seen = json.loads(CliRunner().invoke(app, ["detect", "--json"]).stdout)
+    assert sorted(d["card"] for d in said["detections"]) == sorted(d["card"] for d in seen)
+    for a, b in zip(sorted(said["detections"], key=lambda d: d["card"]), sorted(seen, key=lambda d: d["card"])):
+        assert np.hypot(*np.subtract(a["center_mm"], b["center_mm"])) < 1.0
+
+
+@needs_weights
 def test_dry_run_json_plans_and_moves_nothing(home, tmp_path):
     overlay = tmp_path / "o.png"
     args = planned_scenario()

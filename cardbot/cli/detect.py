@@ -39,6 +39,9 @@ def register(app: typer.Typer) -> None:
         thorough: Annotated[Optional[bool], typer.Option(
             "--thorough/--no-thorough", help="Also search the whole table for cards on straight edges (slower). "
             "Default (setting thorough_search): on for one frame when the finder network is not installed.")] = None,
+        whole_view: Annotated[bool, typer.Option(
+            "--whole-view", help="Virtual tabletop: deal cards over the whole camera view (a harder table for the "
+            "detector) instead of the arm-reachable deal that `say` and the REPL use.")] = False,
     ) -> None:
         """Find and identify every card the camera sees."""
         from ..camera import EndOfStream, open_source
@@ -55,6 +58,7 @@ def register(app: typer.Typer) -> None:
             perception = Perception.for_source(source, settings, single_frame=not watch)
             if perception.calibration_note:
                 err.print(perception.calibration_note)
+            _deal_as_say_does(source, settings, whole_view)
             if not watch:
                 frame = source.read()
                 detections = perception.detect(frame)
@@ -85,6 +89,27 @@ def register(app: typer.Typer) -> None:
                             write_image(overlay, draw_detections(frame.image_bgr, detections))
                 except KeyboardInterrupt:
                     err.print("stopped")
+
+
+def _deal_as_say_does(source, settings, whole_view: bool) -> None:
+    """On the virtual tabletop, show the table `say --camera sim:N` acts on, so what detect lists
+    is what an instruction can name; --whole-view keeps the seed's crowded deal over the view."""
+    from ..calibration import resolve_calibration
+    from ..camera import VirtualTableSource, parse_sim_seed
+
+    if not isinstance(source, VirtualTableSource) or parse_sim_seed(source.spec) is None:
+        return
+    if whole_view:
+        err.print(f"table: the virtual tabletop's deal {source.seed} over the whole view (--whole-view)")
+        return
+    cal, _ = resolve_calibration(settings, source.spec)
+    if cal is None:  # no task area to deal into: the whole view it is
+        return
+    from ..sim.tabletop import reachable_deal
+
+    source.scene = reachable_deal(source.seed, cal, source.camera)
+    err.print(f"table: the virtual tabletop's deal {source.seed}, the cards `say` sees "
+              f"(--whole-view: a crowded deal over the whole view)")
 
 
 def _show(detections, calibrated: bool, frame, as_json: bool) -> None:

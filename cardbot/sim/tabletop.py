@@ -39,7 +39,7 @@ __all__ = [
     "Distractor", "FaceStyle", "GlareSpot", "LAYOUTS", "Lighting", "PATTERN_KINDS", "RANK_STYLES", "Rendering",
     "SUIT_STYLES", "Scene", "SceneError", "ShadowStyle", "TABLE_KINDS", "TableStyle", "TextureError",
     "card_corners_mm", "compute_truth", "contact_sheet", "default_camera", "draw_face", "draw_truth",
-    "fit_focal_px", "random_camera", "random_scene", "render",
+    "fit_focal_px", "random_camera", "random_scene", "reachable_deal", "render",
 ]
 
 
@@ -81,3 +81,31 @@ if __name__ == "__main__":  # python -m cardbot.sim.tabletop [OUT.png [FIRST_SEE
     out = sys.argv[1] if len(sys.argv) > 1 else "/tmp/tabletop_sheet.png"
     first = int(sys.argv[2]) if len(sys.argv) > 2 else 0
     print(contact_sheet(out, seeds=range(first, first + 9), overlay="--truth" in sys.argv))
+
+
+def reachable_deal(seed: int, cal, camera) -> Scene:
+    """The seed's table with a few cards laid out as a person would for the arm: on slots one card
+    pitch apart inside the calibration's task area, some slots left free, so "left of", "above"
+    and the like have somewhere to go. cal: a Calibration (its task_area_mm and pitch_mm); the
+    table `say` and `detect` show for `--camera sim:N` (`detect --whole-view` shows random_scene's)."""
+    from cardbot.cards import ALL_CODES
+
+    area = np.asarray(cal.task_area_mm, dtype=np.float64)  # (K, 2)
+    lo, hi = area.min(axis=0), area.max(axis=0)
+    centre, pitch = (lo + hi) / 2, np.asarray(cal.pitch_mm, dtype=np.float64)
+    half_slots = np.floor((hi - lo) / 2 / pitch + 1e-9).astype(int)  # slots either side of the centre, per axis
+    slots = [centre + pitch * np.array([i, j]) for i in range(-half_slots[0], half_slots[0] + 1)
+             for j in range(-half_slots[1], half_slots[1] + 1)]
+    if half_slots[1] == 0 and len(slots) < 4:  # a shallow area: one row
+        slots = [centre + pitch * np.array([i, 0]) for i in range(-half_slots[0], half_slots[0] + 1)]
+    if half_slots[1] >= 0 and (hi - lo)[1] >= pitch[1]:  # two rows fit: put them half a pitch either side
+        slots = [centre + pitch * np.array([i, j - 0.5]) for i in range(-half_slots[0], half_slots[0] + 1)
+                 for j in (0, 1)]
+    rng = np.random.default_rng([seed, 0xDEA1])
+    n = int(min(len(slots) - 2, rng.integers(3, 5))) if len(slots) > 3 else len(slots)
+    chosen = rng.choice(len(slots), size=max(n, 1), replace=False)
+    codes = rng.choice(len(ALL_CODES), size=len(chosen), replace=False)
+    cards = [CardPlacement(ALL_CODES[int(k)], tuple(float(v) for v in slots[int(i)] + rng.uniform(-4, 4, 2)),
+                           float(rng.normal(0.0, 3.0))) for i, k in zip(chosen, codes)]
+    table = random_scene(seed, layout="scatter", camera=camera, cut_probability=0.0)
+    return table.with_cards(cards)
