@@ -68,6 +68,13 @@ def test_the_virtual_tabletop_shows_the_table_say_acts_on():
     assert "the cards `say` sees" in r.stderr and "--whole-view" in whole.stderr
 
 
+def test_whole_view_on_a_real_camera_says_it_is_ignored(tmp_path, sim_frame):
+    photo = tmp_path / "table.png"
+    cv2.imwrite(str(photo), sim_frame.image_bgr)
+    r = runner.invoke(app, ["detect", "--camera", str(photo), "--json", "--whole-view"])
+    assert r.exit_code == 0 and "--whole-view is for the virtual tabletop" in r.stderr and str(photo) in r.stderr
+
+
 def test_table_and_overlay_from_an_image_file(tmp_path, sim_frame):
     photo = tmp_path / "table.png"
     cv2.imwrite(str(photo), sim_frame.image_bgr)

@@ -98,6 +98,8 @@ def _deal_as_say_does(source, settings, whole_view: bool) -> None:
     from ..camera import VirtualTableSource, parse_sim_seed
 
     if not isinstance(source, VirtualTableSource) or parse_sim_seed(source.spec) is None:
+        if whole_view:
+            err.print(f"note: --whole-view is for the virtual tabletop (--camera sim); ignored for {source.spec}")
         return
     if whole_view:
         err.print(f"table: the virtual tabletop's deal {source.seed} over the whole view (--whole-view)")

@@ -75,14 +75,6 @@ def contact_sheet(path: str | Path, seeds=range(6), layout: str = "random", cols
     return out
 
 
-if __name__ == "__main__":  # python -m cardbot.sim.tabletop [OUT.png [FIRST_SEED]]: a sheet of renders to look at
-    import sys
-
-    out = sys.argv[1] if len(sys.argv) > 1 else "/tmp/tabletop_sheet.png"
-    first = int(sys.argv[2]) if len(sys.argv) > 2 else 0
-    print(contact_sheet(out, seeds=range(first, first + 9), overlay="--truth" in sys.argv))
-
-
 def reachable_deal(seed: int, cal, camera) -> Scene:
     """The seed's table with a few cards laid out as a person would for the arm: on slots one card
     pitch apart inside the calibration's task area, some slots left free, so "left of", "above"
@@ -109,3 +101,12 @@ def reachable_deal(seed: int, cal, camera) -> Scene:
                            float(rng.normal(0.0, 3.0))) for i, k in zip(chosen, codes)]
     table = random_scene(seed, layout="scatter", camera=camera, cut_probability=0.0)
     return table.with_cards(cards)
+
+
+if __name__ == "__main__":  # python -m cardbot.sim.tabletop [OUT.png [FIRST_SEED]]: a sheet of renders to look at
+    import sys
+
+    out = sys.argv[1] if len(sys.argv) > 1 else "/tmp/tabletop_sheet.png"
+    first = int(sys.argv[2]) if len(sys.argv) > 2 else 0
+    print(contact_sheet(out, seeds=range(first, first + 9), overlay="--truth" in sys.argv))
+
