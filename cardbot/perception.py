@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Callable, Optional
+from typing import TYPE_CHECKING, Callable, Optional
 
 import numpy as np
 
 from .camera import Frame, FrameSource
 from .config import Settings
+
+if TYPE_CHECKING:
+    from .calibration import Calibration
 
 ImageToTable = Callable[[np.ndarray], np.ndarray]  # (N, 2) px -> (N, 2) mm
 
@@ -20,6 +23,7 @@ class Perception:
     card_size_mm: tuple[float, float] = (63.0, 88.0)
     min_confidence: float = 0.6
     thorough: bool = False  # the detector's thorough search (Settings.thorough_for)
+    calibration: Optional["Calibration"] = None  # the one image_to_table comes from, when there is one
 
     @property
     def calibrated(self) -> bool:
@@ -34,7 +38,7 @@ class Perception:
         cal, note = resolve_calibration(settings, source.spec)
         return cls(cal.px_to_table if cal is not None else None, note,
                    (settings.card_width_mm, settings.card_height_mm), settings.min_confidence,
-                   settings.thorough_for(single_frame))
+                   settings.thorough_for(single_frame), cal)
 
     def detect(self, frame: Frame) -> list:
         """The cards in the frame; with a calibration the detector also uses the known card size,

@@ -58,7 +58,7 @@ def register(app: typer.Typer) -> None:
             perception = Perception.for_source(source, settings, single_frame=not watch)
             if perception.calibration_note:
                 err.print(perception.calibration_note)
-            _deal_as_say_does(source, settings, whole_view)
+            _deal_as_say_does(source, perception.calibration, whole_view)
             if not watch:
                 frame = source.read()
                 detections = perception.detect(frame)
@@ -91,10 +91,10 @@ def register(app: typer.Typer) -> None:
                     err.print("stopped")
 
 
-def _deal_as_say_does(source, settings, whole_view: bool) -> None:
+def _deal_as_say_does(source, cal, whole_view: bool) -> None:
     """On the virtual tabletop, show the table `say --camera sim:N` acts on, so what detect lists
-    is what an instruction can name; --whole-view keeps the seed's crowded deal over the view."""
-    from ..calibration import resolve_calibration
+    is what an instruction can name; --whole-view keeps the seed's crowded deal over the view.
+    cal: the calibration perception uses (None: no task area to deal into, the whole view it is)."""
     from ..camera import VirtualTableSource, parse_sim_seed
 
     if not isinstance(source, VirtualTableSource) or parse_sim_seed(source.spec) is None:
@@ -104,8 +104,7 @@ def _deal_as_say_does(source, settings, whole_view: bool) -> None:
     if whole_view:
         err.print(f"table: the virtual tabletop's deal {source.seed} over the whole view (--whole-view)")
         return
-    cal, _ = resolve_calibration(settings, source.spec)
-    if cal is None:  # no task area to deal into: the whole view it is
+    if cal is None:
         return
     from ..sim.tabletop import reachable_deal
 

@@ -109,4 +109,3 @@ if __name__ == "__main__":  # python -m cardbot.sim.tabletop [OUT.png [FIRST_SEE
     out = sys.argv[1] if len(sys.argv) > 1 else "/tmp/tabletop_sheet.png"
     first = int(sys.argv[2]) if len(sys.argv) > 2 else 0
     print(contact_sheet(out, seeds=range(first, first + 9), overlay="--truth" in sys.argv))
-
