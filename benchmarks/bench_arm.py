@@ -36,7 +36,7 @@ def _timed(call, repeats: int) -> list[float]:
 
 
 def run_client(kind: str, poses: int, moves: int, latency_s: float) -> dict[str, list[float]]:
-    with DobotSimulator(time_scale=50.0) as sim:  # motion 50x faster: the wire dominates
+    with DobotSimulator(time_scale=50.0) as sim, tempfile.TemporaryDirectory() as lock_dir:  # motion 50x faster
         start = time.perf_counter()
         if kind == "stock pydobot":
             import pydobot
@@ -49,7 +49,7 @@ def run_client(kind: str, poses: int, moves: int, latency_s: float) -> dict[str,
             suck = _timed(lambda i: bot.suck(i % 2 == 0), poses // 4 or 1)
             bot.close()
         else:
-            arm = DobotArm(sim.port, lock_dir=Path(tempfile.mkdtemp()), speed_mm_s=200, accel_mm_s2=400)
+            arm = DobotArm(sim.port, lock_dir=Path(lock_dir), speed_mm_s=200, accel_mm_s2=400)
             arm.connect()
             connect = (time.perf_counter() - start) * 1000.0
             sim.faults = Faults(latency_s=latency_s)

@@ -41,8 +41,12 @@ def main() -> None:
     args = ap.parse_args()
     if args.quick:
         args.runs, args.cold = 5, 1
-    os.environ["CARDBOT_HOME"] = tempfile.mkdtemp(prefix="bench-say-")  # no user calibration or log
+    with tempfile.TemporaryDirectory(prefix="bench-say-") as home:  # no user calibration or log; removed after
+        os.environ["CARDBOT_HOME"] = home
+        _run(args)
 
+
+def _run(args: argparse.Namespace) -> None:
     # warm: a running session (the REPL) infers on torch; cold: one `cardbot say`, on numpy (no torch import)
     os.environ["CARDBOT_INFERENCE"] = "torch"
     cfg = AssistantConfig(camera=args.camera, arm="dry-run", weights=str(args.weights))
