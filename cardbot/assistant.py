@@ -91,6 +91,7 @@ class ModelOutput:
     positions_board: np.ndarray  # (N, 2): the cards as the model saw them
     end_mass: float | None = None  # the anchor end's probability, when the model placed by its anchor end
     head_names: tuple[str, ...] = ()  # what each attention head is for (model.runtime.head_names)
+    end_on_table: bool = False  # that anchor end is a place on the table ("the top left corner")
 
 
 @dataclass(frozen=True)
@@ -114,12 +115,13 @@ class Place:
     mass: float
     aligned_mm: float = 0.0  # how far the model's own point was from the layout spot used (0: not aligned)
     by_anchor: bool = False  # the model's anchor end (cards' positions plus a step), not its end map, placed it
+    on_table: bool = False  # a place on the table ("the middle", "the top left corner"), put in the task area
 
     def to_json(self) -> dict:
         return {"target_board": [round(v, 4) for v in self.target_board],
                 "target_mm": [round(v, 2) for v in self.target_mm],
                 "target_px": [round(v, 2) for v in self.target_px], "mass": round(self.mass, 4),
-                "aligned_mm": round(self.aligned_mm, 2), "by_anchor": self.by_anchor}
+                "aligned_mm": round(self.aligned_mm, 2), "by_anchor": self.by_anchor, "on_table": self.on_table}
 
 
 @dataclass(frozen=True)
@@ -309,7 +311,7 @@ class Assistant:
         p = predict(self.loaded, reading.read_as, objects)
         c = self.loaded.model.config
         return ModelOutput(p.start_board, p.end_board, p.attention, p.heat_start, p.heat_end, positions, p.end_mass,
-                           head_names(c.heads, c.second_anchor))
+                           head_names(c.heads, c.second_anchor), p.end_on_table)
 
     def interpret(self, out: ModelOutput, detections: tuple) -> tuple[Pick, Place]:
         grid = self.loaded.model.config.grid()
@@ -321,13 +323,15 @@ class Assistant:
         spot = ip.place_point(out.end_board, out.heat_end, grid, self.calibration.pitch_mm, mass=out.end_mass,
                               min_confidence=self.config.min_place_confidence)
         target_mm, aligned = spot.target_mm, 0.0
-        if self.config.align_place:
+        if out.end_on_table:  # the board's corner is far past the arm's reach: the corner of the task area
+            target_mm = ip.place_on_task_area(spot.target_board, self.calibration.task_area_mm)
+        elif self.config.align_place:
             centers = np.array([d.center_mm for d in detections], dtype=np.float64).reshape(-1, 2)
             target_mm, aligned = ip.align_place(spot.target_mm, centers, choice.index, self.calibration.pitch_mm)
         board = tuple(float(v) for v in ip.board_positions(np.array([target_mm]), self.calibration.pitch_mm)[0])
         px = self.calibration.table_to_px(np.array([target_mm]))[0]
         return pick, Place(board, target_mm, (float(px[0]), float(px[1])), spot.mass, aligned,
-                           by_anchor=out.end_mass is not None)
+                           by_anchor=out.end_mass is not None, on_table=out.end_on_table)
 
     def plan(self, pick: Pick, place: Place, detections: tuple, instruction: str) -> Plan:
         cal = self.calibration

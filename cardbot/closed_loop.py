@@ -10,7 +10,8 @@ did anything fail.
 Instructions come from two held-out sources: card-language sentences made only from phrasings
 held out of training (cardbot.data.cards_*), and Blocks-corpus human sentences with "block" read
 as "card" (when a Blocks file is given). Only trials whose card and target lie inside the
-calibrated task area are dealt: the arm cannot reach the rest of the table.
+calibrated task area are dealt: the arm cannot reach the rest of the table. A place on the
+table ("the top left corner") is that corner of the task area, as the assistant reads it.
 """
 
 from __future__ import annotations
@@ -143,6 +144,14 @@ class TrialMaker:
     def table_mm(self, xy_board) -> np.ndarray:
         return board_to_table(np.asarray(xy_board, dtype=np.float64).reshape(-1, 2), self.cal.pitch_mm)
 
+    def place_board(self, xy_board) -> tuple[float, float]:
+        """A place on the table (data/cards_world.PLACES) where the assistant puts it: in the task area."""
+        from .interpret import place_on_task_area
+        from .geometry import table_to_board
+
+        mm = place_on_task_area(xy_board, self.cal.task_area_mm)
+        return tuple(float(v) for v in table_to_board(np.array([mm]), self.cal.pitch_mm)[0])
+
     def reachable(self, xy_board) -> bool:
         """Inside the task area by REACH_MARGIN_MM (a point on its edge is one rounding from outside)."""
         p = self.table_mm(xy_board)[0]
@@ -172,7 +181,7 @@ class TrialMaker:
         from .data.cards_corpus import realise
         from .data.cards_intents import sample_intent
         from .data.cards_text import finish
-        from .data.cards_world import label
+        from .data.cards_world import label, target_ok, unique
 
         for _ in range(10_000):
             cards = self._deal(rng)
@@ -181,7 +190,13 @@ class TrialMaker:
             intent = sample_intent(rng, cards)
             if intent is None or intent.target is None:
                 continue  # the loop needs a move
+            if (intent.target.kind == "place") != (index % 10 == 4):
+                continue  # one trial in ten puts a card in a place on the table: any place fits, so they'd crowd out the rest
             start, end = label(intent, cards)
+            if intent.target.kind == "place":  # "the top left corner": the task area's, as the assistant reads it
+                end = self.place_board(end)
+                if not target_ok(end, cards, unique(intent.card, cards)):
+                    continue
             if not (self.reachable(start) and self.reachable(end)):
                 continue
             made = realise(rng, intent, cards, True)  # held-out phrasings only

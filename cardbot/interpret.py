@@ -12,6 +12,7 @@ Pure functions (no I/O). The model chooses; this module only reads its output an
   ("I don't see card 7: the table has A, 3, 5, 9").
 - `choose_pick(heat_start, grid, objects)`: the start map's mass must sit on one card.
 - `place_point(...)`: the end point in table mm, with how concentrated the end map is.
+- `place_on_task_area(...)`: a place on the table ("the top left corner") in the arm's task area.
 """
 
 from __future__ import annotations
@@ -296,6 +297,26 @@ def place_point(end_board: Sequence[float], heat_end: np.ndarray, grid, pitch_mm
                                kind="place_unsure")
     target_mm = board_to_table(point, pitch_mm)[0]
     return PlaceChoice((float(point[0, 0]), float(point[0, 1])), (float(target_mm[0]), float(target_mm[1])), mass)
+
+
+TABLE_PLACE_BOARD = 0.75  # board units: where the model's table places lie (corners at +-0.75, data/cards_world.py)
+PLACE_MARGIN_MM = 10.0  # a table place's card centre stays this far inside the task area's edge
+
+
+def place_on_task_area(end_board: Sequence[float], task_area_mm, margin_mm: float = PLACE_MARGIN_MM) -> tuple[float, float]:
+    """A place on the table, as the model gives it (board units: the centre at 0, the corners at
+    +-TABLE_PLACE_BOARD), in the part of the table the arm works on (table mm).
+
+    The model learned "the top left corner" and "the middle" on a board of 12 card pitches a
+    side; the arm reaches far less than that (a Dobot on a card table: about 3 x 2 cards), so the
+    board's corner is half a metre outside it. People mean the corner of the table they and the
+    arm share: the board's places are scaled onto the task area's bounding box, less margin_mm."""
+    area = np.asarray(task_area_mm, dtype=np.float64).reshape(-1, 2)  # (K, 2) table mm
+    lo, hi = area.min(axis=0), area.max(axis=0)
+    half = np.maximum((hi - lo) / 2 - margin_mm, 0.0)  # (2,)
+    u = np.clip(np.asarray(end_board, dtype=np.float64).reshape(2) / TABLE_PLACE_BOARD, -1.0, 1.0)
+    target = (lo + hi) / 2 + u * half
+    return float(target[0]), float(target[1])
 
 
 ALIGN_STEPS = (0.5, 1.0, 1.5, 2.0)  # card pitches: "half a card", "one space", "one and a half", "two spaces"

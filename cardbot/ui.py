@@ -67,7 +67,9 @@ def pick_place_lines(result) -> list[str]:
         q = result.place
         lines.append(f"place: px ({q.target_px[0]:.1f}, {q.target_px[1]:.1f}), table ({q.target_mm[0]:.1f}, "
                      f"{q.target_mm[1]:.1f}) mm, board ({q.target_board[0]:.3f}, {q.target_board[1]:.3f})  "
-                     + (f"({q.mass:.0%} sure, read off the cards by the model's anchor end)"
+                     + (f"({q.mass:.0%} sure, a place on the table, in the arm's task area)"
+                        if getattr(q, "on_table", False) else
+                        f"({q.mass:.0%} sure, read off the cards by the model's anchor end)"
                         if getattr(q, "by_anchor", False) else f"({q.mass:.0%} of the end map)")
                      + (f"; squared up with the cards ({q.aligned_mm:.0f} mm from the model's point)"
                         if getattr(q, "aligned_mm", 0.0) >= 0.5 else ""))

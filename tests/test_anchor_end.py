@@ -441,12 +441,44 @@ def test_the_vote_takes_the_end_most_members_agree_on():
     from cardbot.model.np_anchor_end import vote
 
     a, b = np.array([0.1, 0.2], np.float32), np.array([-0.3, 0.5], np.float32)
-    end, gate, conf = vote([(a, 1.0, 0.9), (b, 3.0, 0.99), (a.copy(), -1.0, 0.6)])
-    assert end.tolist() == a.tolist() and gate == pytest.approx(1.0) and conf == pytest.approx(0.5)
-    end, _, conf = vote([(a, 0.0, 0.4), (b, 0.0, 0.8)])  # one each: the surer one
-    assert end.tolist() == b.tolist() and conf == pytest.approx(0.4)
-    end, gate, conf = vote([(a, 2.0, 0.7)])  # one model: its own
+    end, gate, conf, table = vote([(a, 1.0, 0.9, False), (b, 3.0, 0.99, True), (a.copy(), -1.0, 0.6, False)])
+    assert end.tolist() == a.tolist() and gate == pytest.approx(1.0) and conf == pytest.approx(0.5) and not table
+    end, _, conf, table = vote([(a, 0.0, 0.4, False), (b, 0.0, 0.8, True)])  # one each: the surer one
+    assert end.tolist() == b.tolist() and conf == pytest.approx(0.4) and table  # on the table, as its member says
+    end, gate, conf, _ = vote([(a, 2.0, 0.7, False)])  # one model: its own
     assert end.tolist() == a.tolist() and (gate, conf) == pytest.approx((2.0, 0.7))
+
+
+@pytest.mark.parametrize("table", [-20.0, 20.0])
+def test_both_predict_paths_say_when_the_end_is_a_place_on_the_table(tmp_path, table):
+    """With the table's logit far above every card's, both anchors are the table's centre: the end
+    is a place on the table (the assistant puts it in the task area); far below, it is read off a
+    card. Torch and numpy say the same, and say nothing where the heat map's end was used."""
+    from cardbot.language import Vocabulary
+    from cardbot.model.checkpoint import load_model, make_checkpoint, save_checkpoint
+    from cardbot.model.predict import predict as predict_torch
+    from cardbot.model.runtime import load_inference, predict as predict_np
+
+    words = ("<pad>", "<unk>", "put", "the", "in", "top", "left", "corner") + tuple(str(k) for k in range(1, 21))
+    cfg = LangUNetConfig(vocab_size=len(words), **{**TINY, "n_identities": 26}, end_anchor=True)
+    torch.manual_seed(2)
+    model = LangUNet(cfg).eval()
+    with torch.no_grad():
+        model.anchor_end.gate.bias.fill_(5.0)
+        model.anchor_end.table.bias.fill_(table)
+    path = tmp_path / "m.pt"
+    save_checkpoint(make_checkpoint(model, Vocabulary(words)), path)
+    rng = np.random.default_rng(3)
+    objs = [SceneObject(tuple(rng.uniform(-0.8, 0.8, 2)), tuple(rng.random(26)), 0.15) for _ in range(5)]
+    t = predict_torch(load_model(path), "put the 3 in the top left corner", objs)
+    n = predict_np(load_inference(path), "put the 3 in the top left corner", objs)
+    assert t.end_on_table is n.end_on_table is (table > 0)
+    np.testing.assert_allclose(t.end_board, n.end_board, atol=1e-5)
+    with torch.no_grad():
+        model.anchor_end.gate.bias.fill_(-20.0)  # the heat map's end
+    save_checkpoint(make_checkpoint(model, Vocabulary(words)), path)
+    assert not predict_torch(load_model(path), "put the 3 in the top left corner", objs).end_on_table
+    assert not predict_np(load_inference(path), "put the 3 in the top left corner", objs).end_on_table
 
 
 def test_an_ensemble_with_the_anchor_end_votes_alike_in_torch_and_numpy(tmp_path):

@@ -170,3 +170,22 @@ def test_align_place_squares_a_near_miss_and_leaves_a_far_one():
     # the moved card's own spot is not a target, but steps from it are ("one space left")
     (x, y), _ = align_place((-70.0, -95.0), cards, 2, pitch)
     assert (x, y) == (-73.0, -98.0)
+
+
+def test_a_place_on_the_table_is_scaled_onto_the_task_area():
+    from cardbot.interpret import PLACE_MARGIN_MM, TABLE_PLACE_BOARD, place_on_task_area
+
+    area = [(-120.0, -70.0), (120.0, -70.0), (120.0, 70.0), (-120.0, 70.0)]  # table mm
+    m = PLACE_MARGIN_MM
+    c = TABLE_PLACE_BOARD
+    assert place_on_task_area((-c, c), area) == pytest.approx((-120 + m, 70 - m))  # the top left corner
+    assert place_on_task_area((c, -c), area) == pytest.approx((120 - m, -70 + m))
+    assert place_on_task_area((0.0, 0.0), area) == pytest.approx((0.0, 0.0))  # the middle
+    assert place_on_task_area((c, 0.0), area) == pytest.approx((120 - m, 0.0))  # the right edge
+    assert place_on_task_area((2 * c, -3 * c), area) == pytest.approx((120 - m, -70 + m))  # never past the corner
+    # an area away from the table's origin: its own middle
+    shifted = [(x + 300.0, y - 50.0) for x, y in area]
+    assert place_on_task_area((0.0, 0.0), shifted) == pytest.approx((300.0, -50.0))
+    assert place_on_task_area((-c, -c), shifted, margin_mm=0.0) == pytest.approx((180.0, -120.0))
+    # an area narrower than twice the margin: its middle line
+    assert place_on_task_area((c, c), [(0, 0), (15, 0), (15, 100), (0, 100)]) == pytest.approx((7.5, 100 - m))

@@ -103,6 +103,33 @@ def test_plan_execute_verify_in_the_sim_world(home):
 
 
 @needs_weights
+def test_a_corner_of_the_table_is_the_corner_of_the_task_area_and_the_arm_puts_the_card_there(home):
+    """The model's "top left corner" is the corner of its 12-pitch board, half a metre past the arm's
+    reach; the assistant puts it in the corner of the calibration's task area (less its margin), and
+    the simulated arm really moves the card there."""
+    from cardbot.interpret import PLACE_MARGIN_MM
+    from cardbot.planner import card_name
+
+    with Assistant(AssistantConfig(camera="sim", weights=str(WEIGHTS))) as bot:  # dry run: every card
+        area = np.asarray(bot.calibration.task_area_mm)
+        lo, hi = area.min(axis=0), area.max(axis=0)
+        codes = [d.card for d in bot.detect(bot.capture()) if d.card != "unknown"]
+        results = [bot.say(f"put the {card_name(c)} in the top left corner") for c in codes]
+    assert all(r.place is not None and r.place.on_table and r.place.by_anchor for r in results), \
+        [r.refusal for r in results]
+    for r in results:
+        assert r.place.target_mm == pytest.approx((lo[0] + PLACE_MARGIN_MM, hi[1] - PLACE_MARGIN_MM), abs=1e-6)
+        assert r.refusal is None or r.refusal_kind == "plan:stack", r.refusal  # never "outside the task area"
+    planned = next((r for r in results if r.refusal is None), None)
+    assert planned is not None, "the corner is covered on this deal for every card"
+    with Assistant(AssistantConfig(camera="sim", arm="sim", weights=str(WEIGHTS))) as bot:  # the same deal
+        done = bot.say(planned.instruction)
+        assert done.result["moved"] is True and done.result["ok"], (done.refusal, done.result)
+        truth = {c.code: c.center_mm for c in bot.world.scene.cards}
+    assert truth[planned.pick.card] == pytest.approx(planned.place.target_mm, abs=1.5)
+
+
+@needs_weights
 def test_alarm_mid_move_stops_and_reports(home):
     with Assistant(AssistantConfig(camera="sim:8", arm="sim", weights=str(WEIGHTS))) as bot:
         dets, pick, place = _chosen_move(bot)

@@ -14,9 +14,10 @@ STEP_BINS, STEP_UNIT, SELF_FLOOR = 19, 0.5, -30.0  # as model/anchor_end.py
 def anchor_end(p: Mapping[str, np.ndarray], feat: np.ndarray, rel: np.ndarray, s: np.ndarray, f: np.ndarray,
                centres: np.ndarray, cell: float, words: tuple | None = None,
                lattice: bool = False,
-               start_logits: np.ndarray | None = None) -> tuple[np.ndarray, float, float]:
+               start_logits: np.ndarray | None = None) -> tuple[np.ndarray, float, float, bool]:
     """(end (2,) board, the gate's logit (above the threshold: this end, not the heat map's), the
-    probability of the choice: both anchors and both steps).
+    probability of the choice: both anchors and both steps, whether both anchors are the table's
+    centre: a place on the table such as "the top left corner", not one read off the cards).
 
     feat (C, H, W) the last feature map, rel (R,) the relation heads, S (1, H, W), F (2, H, W),
     centres (2, H, W) the cell centres; words (anchor_named): BiLSTM outputs (T, 2h), token
@@ -39,7 +40,8 @@ def anchor_end(p: Mapping[str, np.ndarray], feat: np.ndarray, rel: np.ndarray, s
     table = p["anchor_end.table.weight"] @ rel + p["anchor_end.table.bias"]  # (2,)
     logits = np.concatenate([cells, table[:, None]], 1)  # (2, HW + 1)
     where = np.concatenate([(centres + f * (cell / 2)).reshape(2, -1), np.zeros((2, 1), np.float32)], 1)  # (xy, HW+1)
-    anchors = where[:, logits.argmax(1)]  # (xy, 2 slots)
+    choice = logits.argmax(1)  # (2 slots,) a cell, or HW: the table
+    anchors = where[:, choice]  # (xy, 2 slots)
     steps = ((np.arange(STEP_BINS) - (STEP_BINS - 1) / 2) * STEP_UNIT * cell).astype(np.float32)  # (bins,)
     step_logits = (p["anchor_end.step.weight"] @ rel + p["anchor_end.step.bias"]).reshape(2, STEP_BINS)
     end = anchors.mean(1) + steps[step_logits.argmax(1)]  # (2,)
@@ -47,7 +49,7 @@ def anchor_end(p: Mapping[str, np.ndarray], feat: np.ndarray, rel: np.ndarray, s
         end = np.round(end / cell) * cell
     gate = float(p["anchor_end.gate.weight"][0] @ rel + p["anchor_end.gate.bias"][0])
     confidence = float(np.prod(_max_prob(logits)) * np.prod(_max_prob(step_logits)))
-    return end.astype(np.float32), gate, confidence
+    return end.astype(np.float32), gate, confidence, bool(np.all(choice == logits.shape[1] - 1))
 
 
 def _max_prob(logits: np.ndarray) -> np.ndarray:
@@ -59,13 +61,15 @@ def _max_prob(logits: np.ndarray) -> np.ndarray:
 VOTE_TOLERANCE = 1e-3  # board units: two members' anchor ends this close are the same end (LangUNetEnsemble too)
 
 
-def vote(results: list[tuple[np.ndarray, float, float]]) -> tuple[np.ndarray, float, float]:
-    """An ensemble's anchor end from its members' (end, gate logit, confidence), as
+def vote(results: list[tuple]) -> tuple[np.ndarray, float, float, bool]:
+    """An ensemble's anchor end from its members' (end, gate logit, confidence, on the table), as
     LangUNetEnsemble decides it: the end most members agree on (then the most probability), its
-    confidence their probability on it over their number, the gate the mean of theirs."""
+    confidence their probability on it over their number, the gate the mean of theirs, on the
+    table as the chosen member says."""
     ends = np.stack([r[0] for r in results])  # (M, 2)
     conf = np.array([r[2] for r in results])  # (M,)
     same = np.abs(ends[:, None] - ends[None]).max(-1) < VOTE_TOLERANCE  # (M, M)
     support = (same * conf[None]).sum(1)  # (M,)
     pick = int(np.argmax(same.sum(1) + support / len(results)))
-    return ends[pick], float(np.mean([r[1] for r in results])), float(support[pick] / len(results))
+    on_table = bool(results[pick][3]) if len(results[pick]) > 3 else False
+    return ends[pick], float(np.mean([r[1] for r in results])), float(support[pick] / len(results)), on_table

@@ -30,6 +30,7 @@ class NpOutput(NamedTuple):
     heat_start: np.ndarray  # (H, W)
     heat_end: np.ndarray  # (H, W)
     end_mass: float | None = None  # end_anchor: the probability of the anchor end, when it is the one used
+    end_on_table: bool = False  # that end is a place on the table (both anchors the table's centre)
 
 
 # ---------------------------------------------------------------- layers (channels first, batch 1)
@@ -233,15 +234,15 @@ class NpLangUNet:
             peak = prob.argmax(-1)
             points = np.stack([coords[k, :, peak[k]] for k in range(2)])
         heat = prob.reshape(2, *x.shape[1:])
-        end, mass = points[1], None
+        end, mass, on_table = points[1], None, False
         if self.c.get("end_anchor"):  # each member's, then (an ensemble) the end most of them agree on
-            point, gate, confidence = vote([
+            point, gate, confidence, table = vote([
                 anchor_end(p, feat, rel, s, f, self.centres, self.c["grid_cell"], (states, emb, x),
                            bool(self.c.get("anchor_lattice")), om[0])
                 for p, (om, _, feat, rel, (states, emb)) in zip(self.states, every)])
             if gate > float(self.c.get("anchor_gate", 0.0)):
-                end, mass = point, confidence
-        return NpOutput(points[0], end, attn, heat[0], heat[1], mass)
+                end, mass, on_table = point, confidence, table
+        return NpOutput(points[0], end, attn, heat[0], heat[1], mass, on_table)
 
 
 def _conv1d(x: np.ndarray, w: np.ndarray, b: np.ndarray, pad: int) -> np.ndarray:

@@ -24,8 +24,9 @@ def predict(loaded: LoadedModel, instruction: str, objects: Sequence[SceneObject
     model = loaded.model
     x, s, f = rasterise(model.config.grid(), scene_tensors([list(objects)], model.config.n_identities))
     out = model(tokens, mask, x, s, f)
-    mass = None
+    mass, on_table = None, False
     if out.anchor is not None and float(out.anchor.gate_logit[0]) > model.config.anchor_gate:  # the end it used
         mass = float(out.anchor.confidence[0])
+        on_table = bool(out.anchor.anchor_weights[0, :, -1].min() > 0.5)  # hard choices: both slots the table
     return Prediction(tuple(out.start[0].tolist()), tuple(out.end[0].tolist()), tuple(words), tuple(unknown),
-                      out.attention[0].numpy(), out.heat_start[0].numpy(), out.heat_end[0].numpy(), mass)
+                      out.attention[0].numpy(), out.heat_start[0].numpy(), out.heat_end[0].numpy(), mass, on_table)

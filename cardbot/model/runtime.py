@@ -41,6 +41,7 @@ class Prediction:
     heat_start: np.ndarray  # (H, W), row 0 = top of the board
     heat_end: np.ndarray  # (H, W)
     end_mass: float | None = None  # end_anchor models: the anchor end's probability when it was used
+    end_on_table: bool = False  # that end is a place on the table ("the top left corner"), not read off the cards
 
 
 class NumpyModel:
@@ -103,4 +104,5 @@ def predict(loaded: LoadedModel, instruction: str, objects: Sequence[SceneObject
     x, s, f = rasterise_np(c.grid(), objects, c.n_identities)
     out = loaded.model.net(np.asarray(ids, dtype=np.int64), x, s, f)
     return Prediction((float(out.start[0]), float(out.start[1])), (float(out.end[0]), float(out.end[1])),
-                      tuple(words), tuple(unknown), out.attention, out.heat_start, out.heat_end, out.end_mass)
+                      tuple(words), tuple(unknown), out.attention, out.heat_start, out.heat_end, out.end_mass,
+                      out.end_on_table)
