@@ -191,7 +191,7 @@ class TrialMaker:
             if intent is None or intent.target is None:
                 continue  # the loop needs a move
             if (intent.target.kind == "place") != (index % 10 == 4):
-                continue  # one trial in ten puts a card in a place on the table: any place fits, so they'd crowd out the rest
+                continue  # one trial in ten is a place on the table (always reachable: it would crowd out the rest)
             start, end = label(intent, cards)
             if intent.target.kind == "place":  # "the top left corner": the task area's, as the assistant reads it
                 end = self.place_board(end)

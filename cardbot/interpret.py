@@ -303,7 +303,8 @@ TABLE_PLACE_BOARD = 0.75  # board units: where the model's table places lie (cor
 PLACE_MARGIN_MM = 10.0  # a table place's card centre stays this far inside the task area's edge
 
 
-def place_on_task_area(end_board: Sequence[float], task_area_mm, margin_mm: float = PLACE_MARGIN_MM) -> tuple[float, float]:
+def place_on_task_area(end_board: Sequence[float], task_area_mm,
+                       margin_mm: float = PLACE_MARGIN_MM) -> tuple[float, float]:
     """A place on the table, as the model gives it (board units: the centre at 0, the corners at
     +-TABLE_PLACE_BOARD), in the part of the table the arm works on (table mm).
 

@@ -71,5 +71,5 @@ def vote(results: list[tuple]) -> tuple[np.ndarray, float, float, bool]:
     same = np.abs(ends[:, None] - ends[None]).max(-1) < VOTE_TOLERANCE  # (M, M)
     support = (same * conf[None]).sum(1)  # (M,)
     pick = int(np.argmax(same.sum(1) + support / len(results)))
-    on_table = bool(results[pick][3]) if len(results[pick]) > 3 else False
-    return ends[pick], float(np.mean([r[1] for r in results])), float(support[pick] / len(results)), on_table
+    gate = float(np.mean([r[1] for r in results]))
+    return ends[pick], gate, float(support[pick] / len(results)), bool(results[pick][3])
