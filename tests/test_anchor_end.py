@@ -87,10 +87,10 @@ def _torch_and_numpy(cfg: LangUNetConfig, model: LangUNet, seed: int, n_objects:
     return ref, net(tokens, *rasterise_np(cfg.grid(), objs, n))
 
 
-@pytest.mark.parametrize("gate,shared", [(-5.0, False), (5.0, False), (5.0, True)])
-def test_numpy_network_matches_torch_with_the_anchor_end(gate, shared):
+@pytest.mark.parametrize("gate", [-5.0, 5.0])
+def test_numpy_network_matches_torch_with_the_anchor_end(gate):
     torch.manual_seed(1)
-    cfg = LangUNetConfig(vocab_size=30, **{**TINY, "n_identities": 26}, end_anchor=True, step_shared=shared)
+    cfg = LangUNetConfig(vocab_size=30, **{**TINY, "n_identities": 26}, end_anchor=True)
     model = LangUNet(cfg).eval()
     with torch.no_grad():
         model.anchor_end.gate.bias.fill_(gate)
@@ -116,42 +116,6 @@ def test_warm_start_keeps_the_old_weights_and_adds_the_head(tmp_path):
     wider = LangUNet(LangUNetConfig(vocab_size=30, **{**TINY, "channels": 12}))
     with pytest.raises(ConfigError, match="do not fit"):
         _warm_start(new, {"state_dict": wider.state_dict()}, tmp_path / "wide.pt")
-
-
-def test_a_shared_step_adds_up_the_heads_whatever_their_order():
-    """step_shared: one map of each relation head, summed, so "above ... right" and "right ... above"
-    in other heads give the same step; the map of all heads side by side does not."""
-    torch.manual_seed(0)
-    grid = LangUNetConfig().grid()
-    _, s, f = rasterise(grid, scene_tensors([[SceneObject((0.2, 0.1), _one_hot(0), 0.15)]], 20))
-    cy, cx = torch.meshgrid(grid.centres_y(), grid.centres_x(), indexing="ij")
-    occupied, positions = cell_positions(torch.stack([cx, cy]), f, s, grid.cell)
-    feat = torch.randn(1, 3, 13, 13)
-    a, b = torch.randn(4), torch.randn(4)
-    for heads, same in ((2, True), (0, False)):
-        head = AnchorEnd(feat_channels=3, rel_features=8, cell=P, step_heads=heads)
-        one, other = (head(feat, torch.cat(r)[None], occupied, positions, hard=False).step_weights
-                      for r in ((a, b), (b, a)))
-        assert torch.allclose(one, other, atol=1e-6) is same
-    assert AnchorEnd(3, 8, P, step_heads=2).step.weight.shape == (2 * STEP_BINS, 4)  # one head's features in
-
-
-def test_warm_start_into_a_shared_step_starts_only_the_step_fresh(tmp_path):
-    from cardbot.training.loop import _warm_start
-
-    old_cfg = LangUNetConfig(vocab_size=30, **TINY, end_anchor=True)
-    old = LangUNet(old_cfg)
-    new = LangUNet(LangUNetConfig(vocab_size=30, **TINY, end_anchor=True, step_shared=True))
-    _warm_start(new, {"state_dict": old.state_dict(), "model_config": old_cfg.to_dict()}, tmp_path / "old.pt")
-    for k, v in old.state_dict().items():
-        if k.startswith("anchor_end.step."):
-            mine = new.state_dict()[k]  # reshaped by the flag: fresh, its bias too
-            assert mine.shape != v.shape or not torch.equal(mine, v), k
-        else:
-            assert torch.equal(new.state_dict()[k], v), k
-    with pytest.raises(ConfigError, match="do not fit"):  # the same flags: a reshaped step is an error still
-        _warm_start(LangUNet(LangUNetConfig(vocab_size=30, **TINY, end_anchor=True)),
-                    {"state_dict": new.state_dict(), "model_config": old_cfg.to_dict()}, tmp_path / "new.pt")
 
 
 def _spread_cards(rng: random.Random, fewest: int, most: int) -> tuple[list, list]:

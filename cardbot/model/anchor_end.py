@@ -50,13 +50,11 @@ class AnchorEndOutput(NamedTuple):
 class AnchorEnd(nn.Module):
     def __init__(self, feat_channels: int, rel_features: int, cell: float,
                  named: tuple[int, int, int] | None = None, lattice: bool = False, self_start: bool = False,
-                 context: bool = False, step_heads: int = 0):
+                 context: bool = False):
         """named: (BiLSTM features, embedding size, identity channels) to choose the two cards by
         their words as well (LangUNetConfig.anchor_named); None: by the feature map alone.
         self_start: the start map's log-probabilities weigh in too (LangUNetConfig.anchor_self);
-        context: with named, the BiLSTM states each slot attends to select too (anchor_context).
-        step_heads: with N > 0 the relation features are N heads side by side and the step is the sum
-        of one map of each (LangUNetConfig.step_shared)."""
+        context: with named, the BiLSTM states each slot attends to select too (anchor_context)."""
         super().__init__()
         self.self_weight = nn.Linear(rel_features, 2) if self_start else None  # per slot
         if self.self_weight is not None:  # adds nothing at first: a warm start predicts as before
@@ -76,8 +74,7 @@ class AnchorEnd(nn.Module):
             nn.init.zeros_(self.context_select.weight)
             nn.init.zeros_(self.context_select.bias)
         self.table = nn.Linear(rel_features, 2)  # per slot: the table's centre as the anchor
-        self.step_heads = step_heads
-        self.step = nn.Linear(rel_features // max(step_heads, 1), 2 * STEP_BINS)  # x and y steps
+        self.step = nn.Linear(rel_features, 2 * STEP_BINS)  # x and y steps
         self.gate = nn.Linear(rel_features, 1)
         nn.init.constant_(self.gate.bias, -2.0)  # start by trusting the heat map (a warm start keeps its end)
         bins = (torch.arange(STEP_BINS, dtype=torch.float32) - (STEP_BINS - 1) / 2) * STEP_UNIT * cell
@@ -106,10 +103,7 @@ class AnchorEnd(nn.Module):
         logits = torch.cat([cells, self.table(rel)[:, :, None]], -1)  # (B, 2, HW + 1)
         valid = torch.cat([occupied.flatten(1), occupied.new_ones(b, 1)], -1)  # (B, HW + 1)
         where = torch.cat([positions.flatten(2), positions.new_zeros(b, 2, 1)], -1)  # (B, xy, HW + 1)
-        if self.step_heads:  # each head's words vote for steps; their votes add up
-            step_logits = self.step(rel.view(b, self.step_heads, -1)).sum(1).view(b, 2, STEP_BINS)
-        else:
-            step_logits = self.step(rel).view(b, 2, STEP_BINS)  # (B, xy, bins)
+        step_logits = self.step(rel).view(b, 2, STEP_BINS)  # (B, xy, bins)
         w, sw = torch.softmax(logits, -1), torch.softmax(step_logits, -1)
         confidence = w.amax(-1).prod(-1) * sw.amax(-1).prod(-1)  # (B,)
         if hard:

@@ -71,10 +71,6 @@ class LangUNetConfig:
     #                           ("the second card from the left"); needs end_anchor
     anchor_gate: float = 0.0  # the anchor end is used where its gate's logit exceeds this (an inference setting,
     #                          chosen on dev: a higher bar keeps the heat map's end for sentences the gate is unsure of)
-    step_shared: bool = False  # the anchor end's step is the sum of one linear map applied to each relation head
-    #                           (not one map of all of them side by side): the heads' words add up, whatever
-    #                           order the heads took them in ("above and to the right of" = "right of" +
-    #                           "above"); needs end_anchor
     anchor_lattice: bool = False  # the anchor end is snapped to the board's lattice (grid_cell): Blocks ends lie
     #                              on it while the blocks they are placed beside need not; needs end_anchor
     start_relation: bool = False  # a score per card added to the start logits, from the card layout relative to a

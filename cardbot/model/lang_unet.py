@@ -145,13 +145,13 @@ class LangUNet(nn.Module):
         n_out = 2 + (4 if c.refine == "learned" else 0) + (2 if c.end_offset else 0)
         n_feat = c.channels + (0 if c.full_res_head else n_local)
         self.out = nn.Conv2d(n_feat, n_out, 1)
-        if (c.anchor_named or c.anchor_lattice or c.anchor_self or c.step_shared) and not c.end_anchor:
-            raise ValueError("anchor_named, anchor_lattice, anchor_self and step_shared need end_anchor")
+        if (c.anchor_named or c.anchor_lattice or c.anchor_self) and not c.end_anchor:
+            raise ValueError("anchor_named, anchor_lattice and anchor_self need end_anchor")
         if c.anchor_context and not c.anchor_named:
             raise ValueError("anchor_context needs anchor_named")
         named = (2 * c.lstm_hidden, c.embed_dim, c.n_identities) if c.anchor_named else None
         self.anchor_end = AnchorEnd(n_feat + 2, n_rel, c.grid_cell, named, c.anchor_lattice, c.anchor_self,
-                                    c.anchor_context, c.n_relation_heads if c.step_shared else 0) if c.end_anchor else None
+                                    c.anchor_context) if c.end_anchor else None
         self.start_relation = (StartRelation(n_feat + 2, 2 * c.lstm_hidden, c.embed_dim, c.n_identities, c.grid_cell)
                                if c.start_relation else None)
         grid = c.grid()

@@ -43,9 +43,7 @@ def anchor_end(p: Mapping[str, np.ndarray], feat: np.ndarray, rel: np.ndarray, s
     choice = logits.argmax(1)  # (2 slots,) a cell, or HW: the table
     anchors = where[:, choice]  # (xy, 2 slots)
     steps = ((np.arange(STEP_BINS) - (STEP_BINS - 1) / 2) * STEP_UNIT * cell).astype(np.float32)  # (bins,)
-    w_step = p["anchor_end.step.weight"]  # (2 * bins, R) or, with step_shared, (2 * bins, R / heads)
-    heads = rel.reshape(-1, w_step.shape[1])  # (1 or heads, R / heads): the step is the sum over heads
-    step_logits = (heads @ w_step.T + p["anchor_end.step.bias"]).sum(0).reshape(2, STEP_BINS)
+    step_logits = (p["anchor_end.step.weight"] @ rel + p["anchor_end.step.bias"]).reshape(2, STEP_BINS)
     end = anchors.mean(1) + steps[step_logits.argmax(1)]  # (2,)
     if lattice:
         end = np.round(end / cell) * cell

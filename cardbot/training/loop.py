@@ -358,22 +358,14 @@ def train(train_examples: Sequence[Example], dev_examples: Sequence[Example], ou
             "unknown_train_words": len(set(unknown_train)), "unknown_dev_words": sorted(set(unknown_dev))}
 
 
-RESHAPED_BY = {"step_shared": ("anchor_end.step.",)}  # config flags that give these layers other shapes
-
-
 def _warm_start(model: LangUNet, ckpt: dict, path: Path) -> None:
-    """Load a checkpoint's weights into a model that may have more layers (never fewer, nor other
-    shapes, except the layers a changed RESHAPED_BY flag reshapes: those start fresh)."""
+    """Load a checkpoint's weights into a model that may have more layers (never fewer, nor other shapes)."""
     own = model.state_dict()
-    old_cfg, new_cfg = ckpt.get("model_config", {}), model.config.to_dict()
-    fresh = tuple(prefix for flag, prefixes in RESHAPED_BY.items()
-                  if bool(old_cfg.get(flag, False)) != bool(new_cfg.get(flag, False)) for prefix in prefixes)
-    weights = {k: v for k, v in ckpt["state_dict"].items() if not k.startswith(fresh)}  # () matches none
-    bad = [k for k, v in weights.items() if k not in own or own[k].shape != v.shape]
+    bad = [k for k, v in ckpt["state_dict"].items() if k not in own or own[k].shape != v.shape]
     if bad:
         raise ConfigError(f"--init-from {path}: its weights do not fit this model ({', '.join(bad[:3])}); "
                           "use the same model settings as that checkpoint")
-    missing, _ = model.load_state_dict(weights, strict=False)
+    missing, _ = model.load_state_dict(ckpt["state_dict"], strict=False)
     if missing:
         print(f"warm start from {path}: new layers {sorted({k.rsplit('.', 2)[0] for k in missing})}",
               file=sys.stderr, flush=True)
