@@ -78,25 +78,50 @@ def evaluate_examples(model: LangUNet, vocab: Vocabulary, examples: Sequence[Exa
     return evaluate_encoded(model, data), unknown
 
 
-def ta_by_group(model: LangUNet, vocab: Vocabulary, examples: Sequence[Example], start_groups: Sequence[str],
-                end_groups: Sequence[str], tolerance: float = 0.05) -> tuple[dict, dict]:
-    """TA per group: ({start group: (n, right)}, {end group: (n, right)}), one group name per
-    example for its start and one for its end (examples without an end are not counted there)."""
+def correct_lines(model: LangUNet, vocab: Vocabulary, examples: Sequence[Example], tolerance: float = TOLERANCE,
+                  repair: bool = True) -> tuple[list[bool], list[bool], list[bool]]:
+    """Per example: (start within tolerance, end within tolerance, has an end)."""
     from .training.encode import encode
 
-    data, _ = encode(examples, vocab, model.config.n_identities, repair=True)
+    data, _ = encode(examples, vocab, model.config.n_identities, repair=repair)
     start, end = predict_encoded(model, data)
     ok_start = ((start - data.start).abs() < tolerance).all(1).tolist()  # (N,)
     ok_end = ((end - data.end).abs() < tolerance).all(1).tolist()
+    return ok_start, ok_end, data.has_end.tolist()
+
+
+def ta_by_group(model: LangUNet, vocab: Vocabulary, examples: Sequence[Example], start_groups: Sequence[str],
+                end_groups: Sequence[str], tolerance: float = TOLERANCE) -> tuple[dict, dict]:
+    """TA per group: ({start group: (n, right)}, {end group: (n, right)}), one group name per
+    example for its start and one for its end (examples without an end are not counted there)."""
+    ok_start, ok_end, has_end = correct_lines(model, vocab, examples, tolerance)
     by_start: dict[str, tuple[int, int]] = {}
     by_end: dict[str, tuple[int, int]] = {}
-    for k, has_end in enumerate(data.has_end.tolist()):
+    for k in range(len(examples)):
         n, right = by_start.get(start_groups[k], (0, 0))
         by_start[start_groups[k]] = (n + 1, right + int(ok_start[k]))
-        if has_end:
+        if has_end[k]:
             n, right = by_end.get(end_groups[k], (0, 0))
             by_end[end_groups[k]] = (n + 1, right + int(ok_end[k]))
     return by_start, by_end
+
+
+def ta_by_tag(model: LangUNet, vocab: Vocabulary, examples: Sequence[Example], tags: Sequence[Sequence[str]],
+              tolerance: float = TOLERANCE, repair: bool = True) -> dict[str, dict]:
+    """TA of the lines carrying each tag (a line has several, e.g. the phrasings it was made of):
+    {tag: {"n", "start_ta", "n_end", "end_ta" (None without ends)}}."""
+    ok_start, ok_end, has_end = correct_lines(model, vocab, examples, tolerance, repair)
+    counts: dict[str, list[int]] = {}
+    for k, line_tags in enumerate(tags):
+        for tag in dict.fromkeys(line_tags):  # a tag twice in one line counts once
+            c = counts.setdefault(tag, [0, 0, 0, 0])
+            c[0] += 1
+            c[1] += ok_start[k]
+            if has_end[k]:
+                c[2] += 1
+                c[3] += ok_end[k]
+    return {tag: {"n": n, "start_ta": right / n, "n_end": n_end, "end_ta": right_end / n_end if n_end else None}
+            for tag, (n, right, n_end, right_end) in counts.items()}
 
 
 def metrics_json(metrics: dict) -> dict:

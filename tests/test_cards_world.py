@@ -191,7 +191,10 @@ def test_every_rank_and_suit_word_is_in_the_tables():
 
 def test_write_corpus_and_the_cli_write_the_counts_they_report(tmp_path):
     manifest = write_corpus(tmp_path / "a", seed=3, sizes=CorpusSizes(60, 10, 10, 5))
-    assert manifest["counts"] == {"train": 60, "dev": 10, "heldout": 10, "refusals": 5}
+    counts = manifest["counts"]
+    assert {k: counts[k] for k in ("train", "dev", "heldout", "refusals")} == {"train": 60, "dev": 10, "heldout": 10,
+                                                                              "refusals": 5}
+    assert counts["heldout-val"] + counts["heldout-test"] <= 10
     for split, n in manifest["counts"].items():
         assert len(read_scenes(tmp_path / "a" / f"{split}.jsonl")) == n
     app = new_app("data")
@@ -199,7 +202,7 @@ def test_write_corpus_and_the_cli_write_the_counts_they_report(tmp_path):
     app.command("other")(lambda: None)  # a sub-app with one command would hide the command name
     result = CliRunner().invoke(app, ["cards", "--out", str(tmp_path / "b"), "--size", "40", "--seed", "3", "--check"])
     assert result.exit_code == 0, result.output
-    assert "train         40" in result.output and "solver agrees on 40/40 train labels" in result.output
+    assert "train            40" in result.output and "solver agrees on 40/40 train labels" in result.output
     assert "solver agrees on 2/2 heldout labels" in result.output
     bad = CliRunner().invoke(app, ["cards", "--out", str(tmp_path / "c"), "--size", "0"])
     assert bad.exit_code == 2 and "--size must be at least 1" in bad.output
@@ -233,3 +236,29 @@ def test_blocks_dev_read_as_cards_keeps_positions_and_labels(shared_dir):
         for n in {int(d) for d in __import__("re").findall(r"\d+", r.instruction)}:
             assert r.cards[n - 1].code[:-1] == str(n)  # "card n" is block n and the only card of rank n
         assert "block" not in r.instruction.lower()
+
+
+def test_the_held_out_halves_split_the_phrasings_and_each_line_uses_only_its_half(heldout, tmp_path):
+    from cardbot.data.heldout_halves import line_half, phrasing_half, phrasings_by_half, split_halves
+
+    halves = phrasings_by_half()
+    assert sorted(halves["val"] + halves["test"]) == sorted(k for k, held in CATALOGUE.items() if held)
+    assert min(len(halves["val"]), len(halves["test"])) > 40  # about half each (109 in all)
+    # the rule sessions 12-14 chose designs by: an id's half must not change, or val and test would mix
+    assert phrasing_half("rel.left:west of {a}") == "val" and phrasing_half("polite:kindly {s}") == "val"
+    assert phrasing_half("between:in the gap between {a} and {b}") == "test"
+    parts = split_halves(heldout)
+    assert len(parts["val"]) + len(parts["test"]) < len(heldout) and min(map(len, parts.values())) > 100
+    for half, records in parts.items():
+        for r in records:
+            used = [t for t in r.extra["template"] if CATALOGUE.get(t)]
+            assert used and all(t in halves[half] for t in used)
+    mixed = [r for r in heldout if line_half(r.extra["template"]) is None]
+    assert all(len({phrasing_half(t) for t in r.extra["template"] if CATALOGUE.get(t)}) == 2 for r in mixed)
+    write_corpus(tmp_path, seed=11, sizes=CorpusSizes(40, 10, 200, 5))
+    on_disk = {h: read_scenes(tmp_path / f"heldout-{h}.jsonl") for h in ("val", "test")}
+    written = split_halves(read_scenes(tmp_path / "heldout.jsonl"))
+    assert {h: [r.instruction for r in rs] for h, rs in on_disk.items()} == \
+        {h: [r.instruction for r in rs] for h, rs in written.items()}
+    manifest = json.loads((tmp_path / "manifest.json").read_text())
+    assert manifest["heldout_halves"] == halves

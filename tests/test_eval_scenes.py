@@ -202,3 +202,40 @@ def test_ta_by_group_adds_up_to_the_line_by_line_ta(card_model):
     assert sum(r for _, r in by_start.values()) / 60 == pytest.approx(hand["start"])
     n_end, right_end = by_end["all"]
     assert n_end == sum(e.end_board is not None for e in examples) and right_end / n_end == pytest.approx(hand["end"])
+
+
+def test_by_phrasing_gives_each_phrasing_the_ta_of_the_lines_made_with_it(card_model, tmp_path):
+    from cardbot.data.cards_text import CATALOGUE
+
+    weights, _ = card_model
+    records = make_records(60, 5, "heldout")
+    path = tmp_path / "h.jsonl"
+    write_scenes(path, records)
+    r = _run("scenes", str(path), "--weights", str(weights), "--json", "--by-phrasing")
+    assert r.exit_code == 0, r.output
+    res = json.loads(r.stdout.strip().splitlines()[-1])
+    rows = res["by_phrasing"]
+    assert set(rows) == {t for rec in records for t in rec.extra["template"]}
+    frame = next(t for t in rows if t.startswith(("frame:", "select:")))  # every line has one frame
+    assert sum(rows[t]["n"] for t in rows if t.startswith(("frame:", "select:", "lineup:"))) == 60
+    common_heldout = max(rows, key=lambda t: rows[t]["n"] if CATALOGUE.get(t) else -1)
+    for pid in (frame, common_heldout):
+        lines = [rec for rec in records if pid in rec.extra["template"]]
+        hand = _by_hand(weights, lines)
+        assert rows[pid]["n"] == len(lines) and rows[pid]["start_ta"] == pytest.approx(hand["start"])
+        assert rows[pid]["end_ta"] == (pytest.approx(hand["end"]) if hand["end"] is not None else None)
+        assert rows[pid]["heldout"] is CATALOGUE.get(pid, False)
+    ends = [row["end_ta"] if row["end_ta"] is not None else 2.0 for row in rows.values()]
+    assert ends == sorted(ends)  # worst end first
+    t = _run("scenes", str(path), "--weights", str(weights), "--by-phrasing")
+    assert t.exit_code == 0 and "TA by phrasing" in t.stdout and frame.split(":")[0] in t.stdout
+
+
+def test_by_phrasing_needs_lines_that_say_their_phrasings(tmp_path):
+    path = tmp_path / "typed.jsonl"
+    path.write_text(json.dumps({"instruction": "pick up the 7", "cards": [{"card": "7h", "x": 0, "y": 0}],
+                                "start": [0, 0], "end": None}) + "\n")
+    r = _run("scenes", str(path), "--by-phrasing")
+    assert r.exit_code != 0
+    assert "typed.jsonl:1" in r.output and "--by-phrasing needs lines from `cardbot data cards`" in r.output
+    assert "Traceback" not in r.output

@@ -17,7 +17,7 @@ def add_to(data_app: typer.Typer) -> None:
     @data_app.command("cards")
     def cards(
         out_dir: Annotated[Path, typer.Option(
-            "--out", help="Folder for train/dev/heldout/refusals .jsonl and manifest.json.")],
+            "--out", help="Folder for train/dev/heldout(-val, -test)/refusals .jsonl and manifest.json.")],
         seed: Annotated[int, typer.Option("--seed", help="Seed; the same seed and size give the same files.")] = 0,
         size: Annotated[int, typer.Option(
             "--size", help="Training instructions; dev and held-out get size/20 each, refusals size/40.")] = 40000,
@@ -38,7 +38,7 @@ def add_to(data_app: typer.Typer) -> None:
                   f"{sizes.refusals} refusal instructions to {out_dir} (seed {seed})")
         manifest = write_corpus(out_dir, seed, sizes)
         for split, n in manifest["counts"].items():
-            out.print(f"{split:9s} {n:6d}  {out_dir / (split + '.jsonl')}")
+            out.print(f"{split:12s} {n:6d}  {out_dir / (split + '.jsonl')}")
         out.print(f"{manifest['seconds']:.1f} s ({manifest['cpu_seconds']:.1f} s CPU); "
                   f"{len(manifest['heldout_phrasings'])} of {manifest['n_phrasings']} "
                   "phrasings held out (listed in manifest.json)")
@@ -55,7 +55,7 @@ def _blocks(path: Path, out_dir: Path, seed: int) -> None:
     records, n_read = blocks_as_cards(path, seed)
     name = "blocks-cards-" + path.name.split(".")[0] + ".jsonl"
     write_scenes(out_dir / name, records)
-    out.print(f"{'blocks':9s} {len(records):6d}  {out_dir / name}  (of {n_read} sentences: the rest name a "
+    out.print(f"{'blocks':12s} {len(records):6d}  {out_dir / name}  (of {n_read} sentences: the rest name a "
               "block outside 2..10, so their labels would not carry over)")
 
 

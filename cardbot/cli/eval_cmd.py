@@ -54,12 +54,23 @@ def scenes(
     weights: Annotated[Optional[Path], typer.Option("--weights", help="Checkpoint (default: the shipped card model, else the Blocks one).")] = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print JSON for scripts.")] = False,
     no_repair: NoRepairOpt = False,
+    by_phrasing: Annotated[bool, typer.Option(
+        "--by-phrasing", help="Also the TA of the lines made with each phrasing (the lines' \"template\", as "
+        "`cardbot data cards` writes it), worst end first.")] = False,
 ) -> None:
     """The same metrics on card scenes; refusal lines are skipped, selections score the start only."""
     from ..data.scenes import SceneFileError, read_scenes
     from ..evaluate import model_examples
 
     records = read_scenes(file)  # SceneFileError (file:line: what is wrong) before any model loads
+    keeps = [r.refuse is None and r.start_board is not None for r in records]  # the lines to_examples keeps
+    scored = [r for r, keep in zip(records, keeps) if keep]
+    if by_phrasing:
+        missing = next((k for k, (r, keep) in enumerate(zip(records, keeps), 1) if keep and "template" not in r.extra),
+                       None)
+        if missing is not None:
+            raise SceneFileError(f"{file}:{missing}: no \"template\" (the phrasings a line was made of); "
+                                 "--by-phrasing needs lines from `cardbot data cards`")
 
     def examples_of(loaded):
         examples, skipped = model_examples(loaded, records)
@@ -69,12 +80,27 @@ def scenes(
             err.print(f"skipped {skipped} refusal line(s): they have no start or end to score")
         return examples
 
+    def phrasings(loaded, examples) -> dict:
+        from ..data.cards_text import CATALOGUE
+        from ..evaluate import ta_by_tag
+
+        rows = ta_by_tag(loaded.model, loaded.vocab, examples, [r.extra["template"] for r in scored],
+                         repair=not no_repair)
+        return {pid: {**row, "heldout": CATALOGUE.get(pid, False)} for pid, row in
+                sorted(rows.items(), key=lambda kv: (_worst_first(kv[1]), kv[0]))}
+
     path = resolve_weights(weights, settings_of(ctx).weights, DEFAULT_CARDS_WEIGHTS)
-    _score(path, examples_of, file, as_json, no_repair)
+    _score(path, examples_of, file, as_json, no_repair, ("by_phrasing", phrasings) if by_phrasing else None)
 
 
-def _score(path: Path, examples_of, file: Path, as_json: bool, no_repair: bool) -> None:
-    """Load the checkpoint, make its examples (examples_of(loaded)), score and print them."""
+def _worst_first(row: dict) -> tuple:
+    end = row["end_ta"]
+    return (end if end is not None else 2.0, row["start_ta"])
+
+
+def _score(path: Path, examples_of, file: Path, as_json: bool, no_repair: bool, more=None) -> None:
+    """Load the checkpoint, make its examples (examples_of(loaded)), score and print them; more:
+    (key, f(loaded, examples) -> {name: row}) adds a breakdown (JSON key, else a table after)."""
     import torch
 
     from ..evaluate import evaluate_examples
@@ -84,11 +110,29 @@ def _score(path: Path, examples_of, file: Path, as_json: bool, no_repair: bool) 
     loaded = load_model(path)
     examples = examples_of(loaded)
     metrics, unknown = evaluate_examples(loaded.model, loaded.vocab, examples, repair=not no_repair)
-    show_metrics(metrics, unknown, as_json, f"{file.name}: {metrics['n']} instructions ({path.name})")
+    extra = {more[0]: more[1](loaded, examples)} if more is not None else {}
+    show_metrics(metrics, unknown, as_json, f"{file.name}: {metrics['n']} instructions ({path.name})", extra)
+    if extra and not as_json:
+        _breakdown_table(*next(iter(extra.items())))
 
 
-def show_metrics(metrics: dict, unknown: list[str], as_json: bool, title: str) -> None:
-    """The unknown words (stderr), then the metrics as JSON or a table; an end no line has is '-'."""
+def _breakdown_table(key: str, rows: dict) -> None:
+    from rich.table import Table
+
+    table = Table(title="TA " + key.replace("_", " ") + " (held: held out of training; ends: lines with an end)")
+    table.add_column("phrasing", ratio=1)
+    for col in ("held", "lines", "start", "ends", "end"):
+        table.add_column(col, justify="right", no_wrap=True)
+    for name, r in rows.items():
+        end = "-" if r["end_ta"] is None else f"{r['end_ta']:.1%}"
+        table.add_row(name, "yes" if r.get("heldout") else "no",
+                      str(r["n"]), f"{r['start_ta']:.1%}", str(r["n_end"]), end)
+    out.print(table)
+
+
+def show_metrics(metrics: dict, unknown: list[str], as_json: bool, title: str, extra: Optional[dict] = None) -> None:
+    """The unknown words (stderr), then the metrics as JSON (with extra's keys) or a table; an end no
+    line has is '-'."""
     from rich.table import Table
 
     from ..evaluate import metrics_json
@@ -98,7 +142,7 @@ def show_metrics(metrics: dict, unknown: list[str], as_json: bool, title: str) -
                   f"{' ...' if len(set(unknown)) > 12 else ''}")
     shown = metrics_json(metrics)
     if as_json:
-        print(json.dumps(shown))
+        print(json.dumps({**shown, **(extra or {})}))
         return
     table = Table(title=title)
     for col in ("point", "MSE", "TA", "mean dist (blocks)"):

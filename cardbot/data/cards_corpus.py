@@ -2,6 +2,8 @@
 
 train and dev use train phrasings only (dev on new scenes); heldout uses at least one held-out
 phrasing in every sentence; refusals name a card that is ambiguous or not on the table.
+heldout-val and heldout-test are the held-out lines in each half of the held-out phrasings
+(heldout_halves.py): choose designs on val, score test once.
 Each split has its own seed stream, so the files are the same for the same --seed and --size.
 """
 
@@ -19,6 +21,7 @@ from ..cards import RANKS, SUITS
 from .cards_intents import pick_ref, sample_intent
 from .cards_text import CATALOGUE, Chooser, add_noise, finish, sentence
 from .cards_world import Intent, Ref, Target, label, resolve, sample_scene, target_ok, target_point
+from .heldout_halves import phrasings_by_half, split_halves
 from .scenes import SceneRecord, write_scenes
 
 MAX_WORDS = 38  # the paper keeps sentences under 40 tokens; stay below with room for "6th" -> "6 th"
@@ -141,17 +144,22 @@ def heldout_catalogue() -> list[str]:
 
 
 def write_corpus(out_dir: Path, seed: int = 0, sizes: CorpusSizes = CorpusSizes()) -> dict:
-    """Write train/dev/heldout/refusals .jsonl and manifest.json; returns the manifest."""
+    """Write train/dev/heldout(-val, -test)/refusals .jsonl and manifest.json; returns the manifest."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     t0, c0 = time.perf_counter(), time.process_time()
     counts = {}
     for split in ("train", "dev", "heldout"):
-        counts[split] = write_scenes(out_dir / f"{split}.jsonl", make_records(getattr(sizes, split), seed, split))
+        records = make_records(getattr(sizes, split), seed, split)
+        counts[split] = write_scenes(out_dir / f"{split}.jsonl", records)
+        if split == "heldout":
+            for half, part in split_halves(records).items():
+                counts[f"heldout-{half}"] = write_scenes(out_dir / f"heldout-{half}.jsonl", part)
     counts["refusals"] = write_scenes(out_dir / "refusals.jsonl", make_refusals(sizes.refusals, seed))
     manifest = {"generator": "cardbot.data.cards_corpus", "seed": seed, "counts": counts,
                 "seconds": round(time.perf_counter() - t0, 2), "cpu_seconds": round(time.process_time() - c0, 2),
                 "frame": "board, pitch 1/6, y up",
-                "n_phrasings": len(CATALOGUE), "heldout_phrasings": heldout_catalogue()}
+                "n_phrasings": len(CATALOGUE), "heldout_phrasings": heldout_catalogue(),
+                "heldout_halves": phrasings_by_half()}
     (out_dir / "manifest.json").write_text(json.dumps(manifest, indent=1) + "\n", encoding="utf-8")
     return manifest
