@@ -432,19 +432,20 @@ class Assistant:
             if not dets:
                 raise ip.InterpretRefusal("I don't see any cards on the table; put some in the camera's view",
                                           kind="no_cards")
+            ip.check_one_move(reading.text)
             ip.check_named_cards(reading.text, [d.card for d in dets])
             out = self.predict(reading, dets)
             state["model"] = out
             lap("model")
-            pick, place = self.interpret(out, dets)
-            state["pick"], state["place"] = pick, place
-            lap("interpret")
             analysis = self.cross_check(reading.text, dets, out)
-            if analysis.reason == "ambiguous":  # the model must not silently choose one of several
-                seen = ", ".join(card_name(d.card) for d in dets if d.card != "unknown")
+            if analysis.reason == "ambiguous":  # the model must not silently choose one of several (said first:
+                seen = ", ".join(card_name(d.card) for d in dets if d.card != "unknown")  # it is what to fix)
                 raise ip.InterpretRefusal(f"more than one card fits what you said (the table has {seen}); say "
                                           "which one, by its suit, colour or place (e.g. the left one)",
                                           kind="ambiguous")
+            pick, place = self.interpret(out, dets)
+            state["pick"], state["place"] = pick, place
+            lap("interpret")
             second = analysis.answer.card if analysis.answer is not None and analysis.answer.card else None
             if second is not None and second != pick.card:
                 warnings.append(f"the rule-based reader would pick the {card_name(second)}, the model picked the "

@@ -31,7 +31,14 @@ from .model import card_identity
 MAX_CHARS = 400  # an instruction longer than this is not an instruction
 DEFAULT_MAX_TOKENS = 60  # the Blocks corpus's longest sentences are about this long
 MIN_PICK_MASS = 0.5  # share of the start map that must lie on the chosen card
-MIN_PLACE_MASS = 0.05  # below this the end map is spread everywhere: the model has no idea
+# the end map's share within one cell of its point (the end when the anchor end is not used: sentences that
+# read like Blocks ones, questions, two moves at once) below which the place is refused. Chosen on Blocks dev
+# (session 15: nearly all its ends come from the end map; cards dev has 3), by the same cost as below: wrong
+# places kept x 2 + right ones refused, at 0.05 / 0.5 / 0.7 / 0.8 / 0.85 / 0.9 / 0.93 / 0.95 / 0.97: card model
+# 404 / 271 / 202 / 183 / 175 / 170 / 163 / 171 / 184, Blocks model 444 / 274 / 204 / 171 / 169 / 163 / 156 /
+# 161 / 173.
+# Flat from 0.85 to 0.95 for both; 0.9 keeps 377 of the card model's 487 right ends and 30 of its 202 wrong.
+MIN_PLACE_MASS = 0.9
 # an anchor end's own probability (for an ensemble: the members' support for the end they vote for) below
 # which the place is refused. Chosen on cards dev (session 12), counting a card put in the wrong place as two
 # refusals (the user has to put it back and say it again): 0.05 / 0.3 / 0.4 / 0.5 cost 44 / 37 / 36 / 40.
@@ -201,6 +208,26 @@ def check_named_cards(text: str, codes: Sequence[str]) -> None:
             raise InterpretRefusal(f"I don't see {what}: the table has {table_summary(codes)}", kind="card_not_seen")
 
 
+_QUESTION_WORDS = frozenset({"what", "which", "where", "who", "whose", "why", "how", "when"})
+_LEAD_FILLERS = frozenset({"ok", "okay", "so", "um", "uh", "hey", "now", "then", "and", "robot", "cardbot"})
+_SWAP_WORDS = re.compile(r"\b(swap|swaps|swapping|exchange|exchanging|trade places)\b", re.IGNORECASE)
+
+
+def check_one_move(text: str) -> None:
+    """InterpretRefusal for what is not one move of one card, before the model is asked (it would
+    give a pick and a place for any sentence): a question, or a swap of two cards."""
+    words = re.findall(r"[a-z']+", text.lower())
+    while words and words[0] in _LEAD_FILLERS:
+        words.pop(0)
+    if words and words[0] in _QUESTION_WORDS and words[:2] != ["how", "about"]:  # "how about moving ..." asks
+        raise InterpretRefusal("that reads as a question; I only move cards: say which card goes where (e.g. "
+                               "\"put the 7 left of the 3\"); `cardbot detect` (or :look in the REPL) shows what "
+                               "I see", kind="question")
+    if _SWAP_WORDS.search(text):
+        raise InterpretRefusal("I move one card per instruction, so I cannot swap two: move one to a free spot, "
+                               "then the other", kind="two_moves")
+
+
 def wants_stack(text: str) -> bool:
     """Did the user ask to put the card on top of another?"""
     return bool(_STACK_WORDS.search(text))
@@ -289,12 +316,12 @@ def place_point(end_board: Sequence[float], heat_end: np.ndarray, grid, pitch_mm
         raise InterpretRefusal(f"I am not sure where to put it: the model is {mass:.0%} sure of its best spot "
                                f"({min_confidence:.0%} needed); say where more plainly, e.g. \"one space left of "
                                "the 3\"", kind="place_unsure")
-    if mass is None:
+    if mass is None:  # the end map's point: its own threshold
         mass = float(object_masses(heat_end, grid.centres_x_np(), grid.centres_y_np(), grid.cell, point)[0])
-    if mass < min_mass:
-        raise InterpretRefusal(f"I am not sure where to put it: the model's place is spread out ({mass:.0%} near "
-                               "its best spot); say where more plainly, e.g. \"one space left of the 3\"",
-                               kind="place_unsure")
+        if mass < min_mass:
+            raise InterpretRefusal(f"I am not sure where to put it: the model's place is spread out ({mass:.0%} "
+                                   f"near its best spot, {min_mass:.0%} needed); say where more plainly, e.g. "
+                                   "\"one space left of the 3\"", kind="place_unsure")
     target_mm = board_to_table(point, pitch_mm)[0]
     return PlaceChoice((float(point[0, 0]), float(point[0, 1])), (float(target_mm[0]), float(target_mm[1])), mass)
 

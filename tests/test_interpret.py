@@ -129,11 +129,15 @@ def test_identity_vector_is_rank_number():
 
 def test_place_point_maps_board_to_table_mm():
     pitch = (73.0, 98.0)
-    spot = ip.place_point((1 / 6, -1 / 6), heat_at([((1 / 6, -1 / 6), 0.8)]), GRID, pitch)
+    spot = ip.place_point((1 / 6, -1 / 6), heat_at([((1 / 6, -1 / 6), 0.95)]), GRID, pitch)
     assert spot.target_mm == pytest.approx((73.0, -98.0))
-    assert spot.mass == pytest.approx(0.8)
+    assert spot.mass == pytest.approx(0.95)
     with pytest.raises(ip.InterpretRefusal, match="where to put it"):
         ip.place_point((0.0, 0.0), np.full((13, 13), 1 / 169), GRID, pitch)
+    # an end map with a fifth of its mass elsewhere is a guess (MIN_PLACE_MASS, chosen on Blocks dev)
+    with pytest.raises(ip.InterpretRefusal, match=r"\(80% near its best spot, 90% needed\)") as info:
+        ip.place_point((1 / 6, -1 / 6), heat_at([((1 / 6, -1 / 6), 0.8)]), GRID, pitch)
+    assert info.value.kind == "place_unsure"
     # an anchor end brings its own probability: the end map is not asked
     flat = np.full((13, 13), 1 / 169)
     assert ip.place_point((0.0, 0.0), flat, GRID, pitch, mass=0.7).mass == pytest.approx(0.7)
@@ -189,3 +193,18 @@ def test_a_place_on_the_table_is_scaled_onto_the_task_area():
     assert place_on_task_area((-c, -c), shifted, margin_mm=0.0) == pytest.approx((180.0, -120.0))
     # an area narrower than twice the margin: its middle line
     assert place_on_task_area((c, c), [(0, 0), (15, 0), (15, 100), (0, 100)]) == pytest.approx((7.5, 100 - m))
+
+
+@pytest.mark.parametrize("text, kind", [("what cards do you see", "question"), ("Which card is the 7?", "question"),
+                                        ("um, where is the jack", "question"), ("swap the 2 and the 6", "two_moves"),
+                                        ("exchange the king with the queen please", "two_moves")])
+def test_questions_and_swaps_are_not_one_move(text, kind):
+    with pytest.raises(ip.InterpretRefusal) as info:
+        ip.check_one_move(text)
+    assert info.value.kind == kind
+
+
+@pytest.mark.parametrize("text", ["move the 7 left of the 3", "how about moving the 7 up", "put the which-way card",
+                                  "can you put the 6 where the 2 is?", "now put the queen below the 5"])
+def test_a_move_passes_check_one_move(text):
+    ip.check_one_move(text)

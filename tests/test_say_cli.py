@@ -184,6 +184,21 @@ def test_named_card_not_on_table(home):
 
 
 @needs_weights
+def test_a_question_and_a_swap_are_refused_with_the_table_shown_and_logged(home):
+    # the model gives a pick and a place for any sentence: these must not reach it
+    r = run("say", "What cards do you see?", "--camera", "sim:8", "--json")
+    assert r.exit_code == 2, r.output
+    obj = json.loads(r.stdout.strip().splitlines()[-1])
+    assert obj["refusal_kind"] == "question" and "reads as a question" in obj["refusal"]
+    assert obj["detections"] and obj["pick"] is None and obj["plan"] == []
+    r = run("say", "ok, swap the 5 and the king", "--camera", "sim:8", "--arm", "sim", "--yes")
+    assert r.exit_code == 2 and "cannot swap two" in r.output and "Traceback" not in r.output
+    assert [row[1] is not None for row in interactions(home)] == [True, True]  # both logged, as refusals
+    r = run("say", "how about moving the 5 one space up", "--camera", "sim:8", "--json")  # a request, not a question
+    assert json.loads(r.stdout.strip().splitlines()[-1])["refusal_kind"] != "question"
+
+
+@needs_weights
 def test_two_cards_of_one_rank(home):
     # seed 19's deal has two tens: "the 10" does not say which (a Blocks model sees both as block 10;
     # a card model could pick either, so the rule-based reader's "ambiguous" makes cardbot refuse)
