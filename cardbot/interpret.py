@@ -54,6 +54,7 @@ _SUIT_WORDS = {"club": "c", "clubs": "c", "diamond": "d", "diamonds": "d", "hear
 _COUNTED = frozenset({"space", "spaces", "card", "cards", "row", "rows", "column", "columns", "inch", "inches",
                       "cm", "mm", "times", "place", "places", "step", "steps", "spot", "spots", "slot", "slots",
                       "position", "positions", "width", "widths", "length", "lengths", "more", "half"})
+_CARD_UNITS = frozenset({"width", "widths", "length", "lengths", "height", "heights"})  # "2 card widths"
 _PLURAL_RANKS = frozenset({"aces", "jacks", "queens", "kings", "twos", "threes", "fours", "fives", "sixes", "sevens",
                            "eights", "nines", "tens", "2s", "3s", "4s", "5s", "6s", "7s", "8s", "9s", "10s"})
 _CARD_CODE = re.compile(r"^(10|[2-9]|[ajqk])([cdhs])$")  # a card written as its code, lower case
@@ -170,9 +171,12 @@ def named_cards(text: str) -> list[tuple[str, str | None]]:
             if w.isdigit() and before in ("card", "cards", "block", "number"):
                 found.append((w, None))  # "card 20": a number no card has
             continue
-        # "two spaces", "1 slot", "by 1 place", "1 and a half cards", "the two threes" count, not name
-        counts = (after in _COUNTED or after in _PLURAL_RANKS
-                  or (after == "and" and words[i + 2:i + 4] == ["a", "half"]))
+        # "two spaces", "1 slot", "by 1 place", "1 and a half cards", "the two threes" count, not name;
+        # "the 4 card" names (a count of one card is "one card" / "a card", and "the 2 card widths" measures)
+        card_named = (after == "card" and before == "the" and w not in ("one", "1")
+                      and (words[i + 2] if i + 2 < len(words) else "") not in _CARD_UNITS)
+        counts = not card_named and (after in _COUNTED or after in _PLURAL_RANKS
+                                     or (after == "and" and words[i + 2:i + 4] == ["a", "half"]))
         named_by = before in ("card", "cards", "block", "number")
         if w == "one" and not named_by:
             continue  # "the one on the left" is a pronoun, not the ace

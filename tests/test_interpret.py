@@ -57,6 +57,12 @@ def test_named_cards_skip_counts():
     assert ip.named_cards("move card 7 two spaces left of the 3") == [("7", None), ("3", None)]
     assert ip.named_cards("put the queen of hearts on the king") == [("Q", "h"), ("K", None)]
     assert ip.named_cards("move the one on the left one space up") == []
+    # "the 4 card" names the 4; "one card", "2 card widths" measure
+    assert ip.named_cards("Pick up the 4 card and place it above the six.") == [("4", None), ("6", None)]
+    assert ip.named_cards("move the ten card one card to the left") == [("10", None)]
+    assert ip.named_cards("slide the 5 the 2 card widths to the right") == [("5", None)]
+    with pytest.raises(ip.InterpretRefusal, match="I don't see card 4"):
+        ip.check_named_cards("Pick up the 4 card and place it above the six.", ["6h", "9c", "Kd"])
     for text in ("move the 5 1 slot left", "push it 1 position up", "the jack right by 1 place",
                  "the 10 1 and a half cards to the right", "the left one of the two threes", "the lower of the two 3s",
                  "shift it 1 spot towards the bottom"):
