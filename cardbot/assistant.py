@@ -325,7 +325,9 @@ class Assistant:
         target_mm, aligned = spot.target_mm, 0.0
         if out.end_on_table:  # the board's corner is far past the arm's reach: the corner of the task area
             target_mm = ip.place_on_task_area(spot.target_board, self.calibration.task_area_mm)
-        elif self.config.align_place:
+        elif self.config.align_place and out.end_mass is None:  # the end map's point is a cell plus an offset;
+            # the anchor end's is a card's own position plus whole or half pitches already: squaring it up could
+            # only move it onto another card's spot ("3 spaces left of the 4" is no spot align_place offers)
             centers = np.array([d.center_mm for d in detections], dtype=np.float64).reshape(-1, 2)
             target_mm, aligned = ip.align_place(spot.target_mm, centers, choice.index, self.calibration.pitch_mm)
         board = tuple(float(v) for v in ip.board_positions(np.array([target_mm]), self.calibration.pitch_mm)[0])

@@ -182,6 +182,40 @@ def test_camera_gone_mid_run_is_one_clear_error_and_nothing_moves(home, tmp_path
 
 
 @needs_weights
+def test_an_anchor_end_place_is_used_as_it_is_and_an_end_map_place_is_squared_up(home):
+    """A point 0.15 pitch off "one space left of card 0": from the end map (a cell plus an offset) it
+    is squared up to that spot; from the anchor end (cards' positions plus steps, exact) it stands."""
+    from dataclasses import replace
+
+    from cardbot import interpret as ip
+    from cardbot.assistant import ModelOutput
+
+    with Assistant(AssistantConfig(camera="sim", weights=str(WEIGHTS))) as bot:
+        dets = bot.detect(bot.capture())
+        pitch_mm = bot.calibration.pitch_mm
+        centers_mm = np.array([d.center_mm for d in dets])
+        positions = ip.board_positions(centers_mm, pitch_mm)
+        grid = bot.loaded.model.config.grid()
+
+        def peak(xy_board):  # a heat map with all its mass on the cell nearest the point
+            ys, xs = grid.centres_y_np(), grid.centres_x_np()
+            heat = np.zeros((len(ys), len(xs)))
+            heat[np.abs(ys - xy_board[1]).argmin(), np.abs(xs - xy_board[0]).argmin()] = 1.0
+            return heat
+
+        spot_mm = centers_mm[0] - [pitch_mm[0], 0.0]
+        near_mm = spot_mm + [0.15 * pitch_mm[0], 0.0]
+        near_board = tuple(ip.board_positions(near_mm[None], pitch_mm)[0])
+        by_anchor = ModelOutput(tuple(positions[1]), near_board, np.zeros((7, 3)), peak(positions[1]),
+                                peak(near_board), positions, end_mass=0.95)
+        _, exact = bot.interpret(by_anchor, dets)
+        _, squared = bot.interpret(replace(by_anchor, end_mass=None), dets)
+    assert exact.by_anchor and exact.aligned_mm == 0.0 and exact.target_mm == pytest.approx(tuple(near_mm), abs=1e-6)
+    assert not squared.by_anchor and 0.0 < squared.aligned_mm <= 0.15 * pitch_mm[0] + 1e-6
+    assert squared.target_mm == pytest.approx(tuple(spot_mm), abs=1e-6)
+
+
+@needs_weights
 def test_an_unsure_place_is_refused_with_the_models_own_confidence(home):
     """The anchor end's confidence reaches interpret: the same instruction plans with the threshold at
     0 and is refused as place_unsure with it above 1, nothing moved."""
