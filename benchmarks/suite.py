@@ -86,10 +86,20 @@ def _commit() -> str:
         return "unknown"
 
 
+def _cpu_model() -> str:
+    """The CPU's name (timings from two hosts of one size can differ twofold: say which ran)."""
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as f:
+            names = [line.split(":", 1)[1].strip() for line in f if line.startswith("model name")]
+    except OSError:
+        names = []
+    return names[0] if names else (platform.processor() or "CPU model unknown")
+
+
 def _machine() -> str:
     import torch
 
-    return (f"{platform.machine()}, {os.cpu_count()} CPUs, Python {platform.python_version()}, torch {torch.__version__}, "
+    return (f"{platform.machine()} {_cpu_model()}, {os.cpu_count()} CPUs, Python {platform.python_version()}, torch {torch.__version__}, "
             f"load average {os.getloadavg()[0]:.1f} at the start")
 
 
