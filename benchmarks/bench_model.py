@@ -29,7 +29,8 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="20 timed runs instead of 300")
     ap.add_argument("--weights", type=Path, default=ROOT / "weights" / "blocks-lang-unet.pt")
-    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--threads", type=int, default=max(1, min(2, os.cpu_count() or 1)),
+                    help="torch threads (default: what the assistant uses, up to 2)")
     ap.add_argument("--batch", type=int, default=64)
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "model.md")
     args = ap.parse_args()

@@ -81,8 +81,8 @@ def _run(args: argparse.Namespace) -> None:
         "",
         f"Command: `python benchmarks/bench_say.py --weights {_shown(args.weights)} --camera {args.camera} "
         f"--instruction \"{args.instruction}\" --runs {args.runs} --cold {args.cold}`",
-        f"Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs (shared), torch 1 thread, "
-        f"Python {platform.python_version()}",
+        f"Machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs (shared), "
+        f"torch on up to 2 threads (as the assistant sets), Python {platform.python_version()}",
         f"Scene: virtual tabletop `{args.camera}` (1280x720), dry-run, instruction \"{args.instruction}\" "
         f"(outcome: {outcome})",
         "",

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import re
 import time
 from dataclasses import dataclass, field
@@ -238,7 +239,9 @@ class Assistant:
         if not isinstance(self.loaded.model, NumpyModel):
             import torch
 
-            torch.set_num_threads(1)  # one instruction: thread start-up costs more than it gains
+            # one instruction on two threads: on an AMD EPYC host (session 15) the ensemble's forward took 47-51 ms
+            # on one and 35-38 ms on two; more threads than two start up for too little work
+            torch.set_num_threads(max(1, min(2, os.cpu_count() or 1)))
         self.encoding = ip.identity_encoding(self.loaded.meta, self.loaded.model.config.n_identities)
 
     def _make_arm(self):
