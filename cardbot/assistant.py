@@ -443,8 +443,9 @@ class Assistant:
             state["model"] = out
             lap("model")
             analysis = self.cross_check(reading.text, dets, out)
-            if analysis.reason == "ambiguous":  # the model must not silently choose one of several (said first:
-                seen = ", ".join(card_name(d.card) for d in dets if d.card != "unknown")  # it is what to fix)
+            # the model must not silently choose one of several; said before an unsure place: it is what to fix
+            if analysis.reason == "ambiguous":
+                seen = ", ".join(card_name(d.card) for d in dets if d.card != "unknown")
                 raise ip.InterpretRefusal(f"more than one card fits what you said (the table has {seen}); say "
                                           "which one, by its suit, colour or place (e.g. the left one)",
                                           kind="ambiguous")
