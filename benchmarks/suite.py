@@ -99,8 +99,8 @@ def _cpu_model() -> str:
 def _machine() -> str:
     import torch
 
-    return (f"{platform.machine()} {_cpu_model()}, {os.cpu_count()} CPUs, Python {platform.python_version()}, torch {torch.__version__}, "
-            f"load average {os.getloadavg()[0]:.1f} at the start")
+    return (f"{platform.machine()} {_cpu_model()}, {os.cpu_count()} CPUs, Python {platform.python_version()}, "
+            f"torch {torch.__version__}, load average {os.getloadavg()[0]:.1f} at the start")
 
 
 def run_entry(e: Entry, results: Path, quick: bool, timeout_s: float) -> dict:
