@@ -59,15 +59,13 @@ def scenes(
         "`cardbot data cards` writes it), worst end first.")] = False,
 ) -> None:
     """The same metrics on card scenes; refusal lines are skipped, selections score the start only."""
-    from ..data.scenes import SceneFileError, read_scenes
+    from ..data.scenes import SceneFileError, is_scored, read_scenes
     from ..evaluate import model_examples
 
     records = read_scenes(file)  # SceneFileError (file:line: what is wrong) before any model loads
-    keeps = [r.refuse is None and r.start_board is not None for r in records]  # the lines to_examples keeps
-    scored = [r for r, keep in zip(records, keeps) if keep]
+    scored = [r for r in records if is_scored(r)]  # the lines the examples are made of, in order
     if by_phrasing:
-        missing = next((k for k, (r, keep) in enumerate(zip(records, keeps), 1) if keep and "template" not in r.extra),
-                       None)
+        missing = next((k for k, r in enumerate(records, 1) if is_scored(r) and "template" not in r.extra), None)
         if missing is not None:
             raise SceneFileError(f"{file}:{missing}: no \"template\" (the phrasings a line was made of); "
                                  "--by-phrasing needs lines from `cardbot data cards`")

@@ -186,6 +186,11 @@ def one_hot_identity(code: str) -> tuple[float, ...]:
     return tuple(1.0 if k == index else 0.0 for k in range(len(ALL_CODES)))
 
 
+def is_scored(record: SceneRecord) -> bool:
+    """Whether a line becomes an example (to_examples): refusal lines have no start to score."""
+    return record.refuse is None and record.start_board is not None
+
+
 def to_examples(records: Sequence[SceneRecord], card_size_board: float, identity=one_hot_identity,
                 source: str = "") -> list:
     """Scene records -> cardbot.data.Example (refusal lines are skipped); `identity` maps a code
@@ -195,7 +200,7 @@ def to_examples(records: Sequence[SceneRecord], card_size_board: float, identity
 
     examples = []
     for k, r in enumerate(records):
-        if r.refuse is not None or r.start_board is None:
+        if not is_scored(r):
             continue
         objects = tuple(SceneObject(c.position_board, identity(c.code), card_size_board, c.code) for c in r.cards)
         examples.append(Example(r.instruction, objects, r.start_board, r.end_board, f"{source}:{k + 1}"))
