@@ -273,6 +273,11 @@ def test_ensemble_members_in_one_grouped_pass_match_them_one_by_one(flags):
     for a, b in zip(got, ref):
         if a is not None:
             assert torch.allclose(a, b, atol=1e-5)
+    tokens, mask, *scene = inputs  # no padding: the encoders too run as one (model/stacked_encoder.py)
+    full = torch.where(mask, tokens, 5), torch.ones_like(mask)
+    for a, b in zip(ens(*full, *scene), one_by_one(*full, *scene)):
+        if a is not None:
+            assert torch.allclose(a, b, atol=1e-5)
     with torch.no_grad():  # weights changed in place: stacked again, not the stale copy
         ens.members[1].out.bias.add_(1.0)
         one_by_one.members[1].out.bias.add_(1.0)

@@ -305,13 +305,19 @@ class LangUNetEnsemble(nn.Module):
             raise ValueError("an ensemble needs at least 2 members")
         self.config = config
         self.members = nn.ModuleList(LangUNet(config) for _ in range(members))
-        self._stacked, self._stacked_key = None, None
+        self._stacked, self._stacked_key, self._params = None, None, None
+
+    def _apply(self, fn, *args, **kwargs):  # .to(), .float(), ...: parameters may be new objects
+        self._params = None
+        return super()._apply(fn, *args, **kwargs)
 
     def forward(self, tokens, token_mask, x, s, f) -> LangUNetOutput:
         if self.config.end_anchor:
             return self._with_anchor_end(tokens, token_mask, x, s, f)
         if not self.training and stacked.supports(self.config):  # all members in one pass of grouped convolutions
-            key = tuple((p.data_ptr(), p._version) for p in self.parameters())  # weights changed: stack again
+            if self._params is None:  # walking the modules each call cost ~1 ms of a ~10 ms forward
+                self._params = list(self.parameters())
+            key = tuple((p.data_ptr(), p._version) for p in self._params)  # weights changed: stack again
             if key != self._stacked_key:
                 self._stacked, self._stacked_key = stacked.Stacked(self.members), key
             logp, o, attn = self._stacked.score_maps(tokens, token_mask, x, s, f)

@@ -15,7 +15,7 @@ from .runtime import Prediction, head_names  # where they live: neither needs to
 __all__ = ["Prediction", "head_names", "predict"]
 
 
-@torch.no_grad()
+@torch.inference_mode()  # no autograd bookkeeping at all: less per-op overhead than no_grad
 def predict(loaded: LoadedModel, instruction: str, objects: Sequence[SceneObject]) -> Prediction:
     words = [t.text for t in tokenize(instruction)] or ["<unk>"]
     ids, unknown = loaded.vocab.encode(words, repair=True)  # typos read as `say` reads them

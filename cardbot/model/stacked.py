@@ -2,8 +2,8 @@
 convolution, so an ensemble costs little more than one model (most of a small network's time on a
 CPU is the per-call overhead, not the arithmetic).
 
-The same numbers as running the members one after another (tests/test_model.py checks it); only
-the instruction encoders (the BiLSTMs) still run once per member. Used by `LangUNetEnsemble` for
+The same numbers as running the members one after another (tests/test_model.py checks it); the
+instruction encoders run as one too (stacked_encoder.py). Used by `LangUNetEnsemble` for
 configs that set only the fields in _HANDLED (not the card model's heads, nor tta_mirror).
 """
 
@@ -14,7 +14,9 @@ from dataclasses import fields
 import torch
 import torch.nn.functional as F
 
+from . import stacked_encoder
 from .config import LangUNetConfig
+from .stacked_encoder import StackedEncoder
 
 # the config fields this module computes (or that do not touch the maps it makes); a field not
 # named here, a new one included, sends a config that sets it to the members' own code
@@ -35,6 +37,7 @@ class Stacked:
         self.members = list(members)
         self.config: LangUNetConfig = self.members[0].config
         m0 = self.members[0]
+        self.encoder = StackedEncoder(self.members) if stacked_encoder.supports(self.members) else None
 
         def cat(get):  # along dim 0: a grouped convolution's weights (a transposed one's input channels)
             return torch.cat([get(m).detach() for m in self.members])
@@ -46,13 +49,19 @@ class Stacked:
                        for n in ("select_start", "select_anchor", "select_anchor2") if getattr(m0, n) is not None]
         self.gate = (stack(lambda m: m.gate.weight), stack(lambda m: m.gate.bias)) if m0.gate is not None else None
         self.n_v = m0.unet.down[0].in_channels - self.n_constant()  # V's own channels, before the tiled ones
+        # the tiled channels' taps as (M, C_c, O*k*k): one batched product per call (laid out per
+        # call, this copy was 1.6 ms of a 12 ms forward)
+        w_c = stack(lambda m: m.unet.down[0].weight[:, self.n_v:])  # (M, O, C_c, k, k)
         self.first = (cat(lambda m: m.unet.down[0].weight[:, :self.n_v]),
-                      stack(lambda m: m.unet.down[0].weight[:, self.n_v:]), cat(lambda m: m.unet.down[0].bias))
+                      w_c.transpose(1, 2).reshape(len(self.members), w_c.shape[2], -1).contiguous(),
+                      cat(lambda m: m.unet.down[0].bias))
+        self.k = w_c.shape[-1]
         self.down = [(cat(lambda m, i=i: m.unet.down[i].weight), cat(lambda m, i=i: m.unet.down[i].bias))
                      for i in range(1, len(m0.unet.down))]
         self.up = [(cat(lambda m, i=i: m.unet.up[i].weight), cat(lambda m, i=i: m.unet.up[i].bias))
                    for i in range(len(m0.unet.up))]
-        self.head = ((cat(lambda m: m.head_conv.weight), cat(lambda m: m.head_conv.bias))
+        self.head = ((cat(lambda m: m.head_conv.weight).contiguous(memory_format=torch.channels_last),
+                      cat(lambda m: m.head_conv.bias))
                      if m0.head_conv is not None else None)
         self.out = (cat(lambda m: m.out.weight), cat(lambda m: m.out.bias))
 
@@ -65,9 +74,13 @@ class Stacked:
         """(mean log-probabilities (B, 2, H, W), the first member's raw output and attention)."""
         c, n = self.config, len(self.members)
         b, _, h, w = x.shape
-        enc = [m.encoder(tokens, token_mask) for m in self.members]
-        heads = torch.stack([e[0] for e in enc], 1)  # (B, M, heads, D)
-        context = torch.stack([e[1] for e in enc], 1)  # (B, M, heads, 2h)
+        if self.encoder is not None and bool(token_mask.all()):
+            heads, context, attn = self.encoder(tokens, token_mask)  # (B, M, heads, D), (B, M, heads, 2h)
+        else:
+            enc = [m.encoder(tokens, token_mask) for m in self.members]
+            heads = torch.stack([e[0] for e in enc], 1)  # (B, M, heads, D)
+            context = torch.stack([e[1] for e in enc], 1)  # (B, M, heads, 2h)
+            attn = enc[0][2]
         u = [torch.einsum("bnhw,bmn->bmhw", x, torch.einsum("bmd,mnd->bmn", heads[:, :, k], wt) + bias)
              for k, (wt, bias) in enumerate(self.select)]  # U1, U2 (, U3): (B, M, H, W) each
         local = [u[0][:, :, None], u[1][:, :, None], s[:, None].expand(b, n, 1, h, w)]
@@ -90,19 +103,20 @@ class Stacked:
         v = torch.cat(local, 2)  # (B, M, C_local, H, W)
         feat = self._unet(v.reshape(b, -1, h, w), rel, n)  # (B, M*C, H, W)
         feat = torch.cat([feat.view(b, n, -1, h, w), v], 2).reshape(b, -1, h, w)
-        if self.head is not None:
+        if self.head is not None:  # channels-last: mkldnn's grouped 5x5 on this map runs ~3x faster
+            feat = feat.contiguous(memory_format=torch.channels_last)
             feat = F.elu(F.conv2d(feat, *self.head, padding=c.kernel // 2, groups=n))
         o = F.conv2d(feat, *self.out, groups=n).view(b, n, -1, h, w)  # (B, M, n_out, H, W)
         logp = torch.log_softmax(o[:, :, :2].flatten(3), -1).mean(1).view(b, 2, h, w)
-        return logp, o[:, 0], enc[0][2]
+        return logp, o[:, 0], attn
 
     def _unet(self, v, rel, n):
         """The members' U-Nets as grouped convolutions (the layout of UNet.forward, member-major)."""
         c = self.config
         b, p = v.shape[0], c.kernel // 2
         w_v, w_c, bias = self.first
-        k = w_c.shape[-1]
-        w_const = torch.einsum("mockl,bmc->bmokl", w_c, rel)  # (B, M, C, k, k): the tiled channels' taps
+        k = self.k
+        w_const = torch.bmm(rel.transpose(0, 1), w_c).transpose(0, 1)  # (B, M, C*k*k): the tiled channels' taps
         ones = v.new_ones(1, b * n, *v.shape[-2:])
         sizes = [v.shape[-2:]]
         out_hw = [-(-d // 2) for d in v.shape[-2:]]
