@@ -60,6 +60,24 @@ class Stacked:
                      for i in range(1, len(m0.unet.down))]
         self.up = [(cat(lambda m, i=i: m.unet.up[i].weight), cat(lambda m, i=i: m.unet.up[i].bias))
                    for i in range(len(m0.unet.up))]
+        # the layers on the smallest maps as matrices: a grouped convolution of a 2x2 map costs ~0.2 ms
+        # of fixed overhead here, one batched product ~0.03 ms (the same linear map, found by
+        # convolving the unit vectors)
+        self.sizes = [(self.config.grid_height, self.config.grid_width)]
+        for _ in m0.unet.down:
+            self.sizes.append(tuple(-(-d // 2) for d in self.sizes[-1]))
+        n, p = len(self.members), self.config.kernel // 2
+        with torch.no_grad():
+            self.down_maps = [
+                _as_matrix(lambda x, w=wt: F.conv2d(x, w, None, 2, p, groups=n), wt.shape[1], n,
+                           self.sizes[i + 1], wt.shape[0] // n, self.sizes[i + 2], bs)
+                for i, (wt, bs) in enumerate(self.down)]
+            self.up_maps = []
+            for i, (wt, bs) in enumerate(self.up):
+                hw_in, hw_out = self.sizes[-1 - i], self.sizes[-2 - i]
+                extra = [hw_out[j] - ((hw_in[j] - 1) * 2 - 2 * p + self.k) for j in range(2)]  # output_padding
+                layer = (lambda x, w=wt, e=extra: F.conv_transpose2d(x, w, None, 2, p, e, groups=n))
+                self.up_maps.append(_as_matrix(layer, wt.shape[0] // n, n, hw_in, wt.shape[1], hw_out, bs))
         self.head = ((cat(lambda m: m.head_conv.weight).contiguous(memory_format=torch.channels_last),
                       cat(lambda m: m.head_conv.bias))
                      if m0.head_conv is not None else None)
@@ -123,17 +141,46 @@ class Stacked:
         tiled = F.conv2d(ones, w_const.reshape(-1, 1, k, k), stride=2, padding=p, groups=b * n).view(b, -1, *out_hw)
         z = F.elu(F.conv2d(v, w_v, bias, 2, p, groups=n) + tiled)
         skips = [z]
-        for wt, bs in self.down:
+        for (wt, bs), mat in zip(self.down, self.down_maps):
             sizes.append(z.shape[-2:])
-            z = F.elu(F.conv2d(z, wt, bs, 2, p, groups=n))
+            z = F.elu(_apply(mat, z, n) if mat is not None else F.conv2d(z, wt, bs, 2, p, groups=n))
             skips.append(z)
         skips.pop()
-        for i, (wt, bs) in enumerate(self.up):
+        for i, ((wt, bs), mat) in enumerate(zip(self.up, self.up_maps)):
             size = sizes[-1 - i]
-            extra = [size[j] - ((z.shape[-2 + j] - 1) * 2 - 2 * p + k) for j in range(2)]  # output_padding
-            z = F.elu(F.conv_transpose2d(z, wt, bs, 2, p, extra, groups=n))
+            if mat is not None:
+                z = F.elu(_apply(mat, z, n))
+            else:
+                extra = [size[j] - ((z.shape[-2 + j] - 1) * 2 - 2 * p + k) for j in range(2)]  # output_padding
+                z = F.elu(F.conv_transpose2d(z, wt, bs, 2, p, extra, groups=n))
             if skips:
                 skip = skips.pop()
                 z = torch.cat([z.view(b, n, -1, *z.shape[-2:]), skip.view(b, n, -1, *skip.shape[-2:])], 2)
                 z = z.reshape(b, -1, *z.shape[-2:])
         return z
+
+
+
+_MAX_MATRIX = 1 << 17  # entries per member; larger layers stay convolutions (the matrix's memory would cost)
+
+
+def _as_matrix(layer, c_in: int, n: int, hw_in, c_out: int, hw_out, bias: torch.Tensor):
+    """A grouped layer of n members (`layer`: input (N, n*c_in, h, w) -> output, without bias) as
+    (member matrices (n, c_in*h*w, c_out*h'*w'), bias (n, 1, c_out*h'*w'), hw_out), or None when a
+    member's matrix would be large. The matrix is the layer applied to every unit input."""
+    n_in, n_out = c_in * hw_in[0] * hw_in[1], c_out * hw_out[0] * hw_out[1]
+    if n_in * n_out > _MAX_MATRIX:
+        return None
+    basis = torch.eye(n_in).view(n_in, c_in, *hw_in).repeat(1, n, 1, 1)  # unit input j in every member
+    out = layer(basis)  # (n_in, n*c_out, h', w')
+    mat = out.reshape(n_in, n, n_out).transpose(0, 1).contiguous()
+    full_bias = bias.view(n, c_out, 1).expand(n, c_out, hw_out[0] * hw_out[1]).reshape(n, 1, n_out)
+    return mat, full_bias.contiguous(), tuple(hw_out)
+
+
+def _apply(matrix, z: torch.Tensor, n: int) -> torch.Tensor:
+    """A layer made by _as_matrix on z (B, n*c_in, h, w) -> (B, n*c_out, h', w')."""
+    mat, bias, hw_out = matrix
+    b = z.shape[0]
+    out = torch.baddbmm(bias, z.reshape(b, n, -1).transpose(0, 1), mat)  # (n, B, c_out*h'*w')
+    return out.transpose(0, 1).reshape(b, -1, *hw_out)
