@@ -39,6 +39,8 @@ class LangUNetOutput(NamedTuple):
     #                                         end map (for a loss on the label's cell)
     anchor: AnchorEndOutput | None = None  # config.end_anchor: the end read off the cards (training:
     #                                        `end` stays the heat map's; inference: the gate's choice)
+    raw: torch.Tensor | None = None  # config.end_anchor: the head's raw output (B, n_out, H, W) of the
+    #                                  scene as given (an ensemble decodes its mean map with member 0's)
 
 
 class InstructionEncoder(nn.Module):
@@ -181,7 +183,7 @@ class LangUNet(nn.Module):
         # (anchor_self reads the start map of the scene as given, as the anchors are chosen on it)
         a = self.anchor_end(feat, rel, occupied, positions, hard=not self.training, words=named, start_logits=o[:, 0])
         end = out.end if self.training else torch.where((a.gate_logit > self.config.anchor_gate)[:, None], a.end, out.end)
-        return out._replace(end=end, anchor=a)
+        return out._replace(end=end, anchor=a, raw=o)
 
     def score_maps(self, tokens, token_mask, x, s, f) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """(logits (B, 2, H, W), raw head output (B, n_out, H, W), attention (B, heads, T))."""
@@ -340,8 +342,7 @@ class LangUNetEnsemble(nn.Module):
         outs = [m(tokens, token_mask, x, s, f) for m in self.members]
         logp = sum(torch.log_softmax(o.logits.flatten(2), -1).view_as(o.logits) for o in outs) / len(outs)
         first = self.members[0]
-        raw = first._maps(tokens, token_mask, x, s, f)[0]  # its end offsets (end_offset) decode the mean map
-        out = first.decode_maps(logp, raw, outs[0].attention, f)
+        out = first.decode_maps(logp, outs[0].raw, outs[0].attention, f)  # its end offsets decode the mean map
         ends = torch.stack([o.anchor.end for o in outs])  # (M, B, 2)
         conf = torch.stack([o.anchor.confidence for o in outs])  # (M, B)
         same = (ends[:, None] - ends[None]).abs().amax(-1) < VOTE_TOLERANCE  # (M, M, B)
