@@ -47,6 +47,10 @@ def blocks(
     set_: Annotated[list[str], typer.Option("--set", help="Override a recipe field: model.X=, aug.X= or a train field.")] = [],
     init_from: Annotated[Optional[Path], typer.Option("--init-from", help="Start from this checkpoint's vocabulary and "
                                                       "weights (fine-tuning; the optimiser starts anew).")] = None,
+    aux_scenes: Annotated[Optional[Path], typer.Option("--aux-scenes", help="Also train on generated card scenes "
+                                                       "(a `cardbot data cards` train.jsonl), read as numbered blocks; "
+                                                       "dev stays Blocks dev.")] = None,
+    aux_lines: Annotated[int, typer.Option("--aux-lines", help="At most this many --aux-scenes lines.")] = 8000,
 ) -> None:
     """Train Lang-UNet on the Blocks corpus (Adam, best-on-dev checkpoint, resumable; torchrun for DDP)."""
     import dataclasses
@@ -70,9 +74,18 @@ def blocks(
     train_ex, dev_ex = load_blocks(train_file), load_blocks(dev_file)
     meta = {"corpus": "blocks", "train_sha256": file_hash(train_file), "dev_sha256": file_hash(dev_file),
             "selection": "digit, A0, 20-block start states, < 40 tokens"}
+    flags = None
+    if aux_scenes is not None:  # generated card scenes as numbered blocks, used as generated (no augmentation)
+        from ..training.blocks_aux import aux_examples
+
+        aux = aux_examples(aux_scenes, aux_lines, seed)
+        meta.update(aux_sha256=file_hash(aux_scenes), n_aux=len(aux), corpus="blocks+aux card scenes")
+        flags = [True] * len(train_ex) + [False] * len(aux)
+        train_ex = list(train_ex) + aux
     target = out_path or data_dir() / "runs" / "blocks-lang-unet.pt"
     err.print(f"training on {len(train_ex)} instructions, selecting on {len(dev_ex)} dev; best -> {target}")
-    result = train(train_ex, dev_ex, target, cfg, data_meta=meta, resume=resume, init_from=init_from)
+    result = train(train_ex, dev_ex, target, cfg, data_meta=meta, resume=resume, init_from=init_from,
+                   augmentable=flags)
     if result["history"]:
         best = max(result["history"], key=lambda r: r["dev"]["start"]["ta"] + r["dev"]["end"]["ta"])
         out.print(f"best epoch {best['epoch']}: dev start TA {best['dev']['start']['ta']:.2%}, "
