@@ -78,7 +78,8 @@ def blocks(
     if aux_scenes is not None:  # generated card scenes as numbered blocks, used as generated (no augmentation)
         from ..training.blocks_aux import aux_examples
 
-        aux = aux_examples(aux_scenes, aux_lines, seed)
+        aux = aux_examples(aux_scenes, aux_lines)  # the same lines for every --seed: members of one
+        #                                            ensemble need one vocabulary
         meta.update(aux_sha256=file_hash(aux_scenes), n_aux=len(aux), corpus="blocks+aux card scenes")
         flags = [True] * len(train_ex) + [False] * len(aux)
         train_ex = list(train_ex) + aux
