@@ -101,8 +101,9 @@ class UNet(nn.Module):
             sizes.append(h.shape[-2:])
             if i == 0 and constant is not None:
                 n_v = h.shape[1]
-                w_const = torch.einsum("ockl,bc->bokl", conv.weight[:, n_v:], constant)  # (B, C, k, k)
-                b, o = w_const.shape[:2]
+                b, o = constant.shape[0], conv.weight.shape[0]
+                taps = conv.weight[:, n_v:].flatten(2)  # (C, C_c, k*k), a view (einsum copied it every call)
+                w_const = (constant[:, None, None, :] @ taps).view(b, o, *conv.weight.shape[2:])  # (B, C, k, k)
                 ones = h.new_ones(1, b, *h.shape[-2:])  # one plane per scene, convolved with its own taps
                 tiled = F.conv2d(ones, w_const.reshape(b * o, 1, *w_const.shape[-2:]), stride=conv.stride,
                                  padding=conv.padding, groups=b).reshape(b, o, *(-(-n // 2) for n in h.shape[-2:]))
