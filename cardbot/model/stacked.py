@@ -60,9 +60,9 @@ class Stacked:
                      for i in range(1, len(m0.unet.down))]
         self.up = [(cat(lambda m, i=i: m.unet.up[i].weight), cat(lambda m, i=i: m.unet.up[i].bias))
                    for i in range(len(m0.unet.up))]
-        # the layers on the smallest maps as matrices: a grouped convolution of a 2x2 map costs ~0.2 ms
-        # of fixed overhead here, one batched product ~0.03 ms (the same linear map, found by
-        # convolving the unit vectors)
+        # the layers on the smallest maps (2x2, 1x1) as matrices: a grouped convolution there is mostly
+        # fixed cost (0.1-0.4 ms a call here), a batched product much less (the forward: 7.6 -> 7.1 ms
+        # median); the same linear map, found by convolving the unit inputs
         self.sizes = [(self.config.grid_height, self.config.grid_width)]
         for _ in m0.unet.down:
             self.sizes.append(tuple(-(-d // 2) for d in self.sizes[-1]))
@@ -158,7 +158,6 @@ class Stacked:
                 z = torch.cat([z.view(b, n, -1, *z.shape[-2:]), skip.view(b, n, -1, *skip.shape[-2:])], 2)
                 z = z.reshape(b, -1, *z.shape[-2:])
         return z
-
 
 
 _MAX_MATRIX = 1 << 17  # entries per member; larger layers stay convolutions (the matrix's memory would cost)
