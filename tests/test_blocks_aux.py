@@ -45,6 +45,8 @@ def test_the_limit_takes_a_seeded_sample(tmp_path):
     assert len(a) == 3 and [e.instruction for e in a] == [e.instruction for e in b]
     with pytest.raises(BadInput, match="not found"):
         aux_examples(tmp_path / "missing.jsonl", 3)
+    with pytest.raises(BadInput, match="1 or more"):
+        aux_examples(path, -1)
 
 
 def test_train_blocks_with_aux_scenes_records_them(tmp_path):

@@ -28,6 +28,8 @@ def aux_examples(path: Path | str, limit: int, seed: int = 0) -> list[Example]:
     from ..interpret import IdentityEncoding, adapt_instruction
 
     path = Path(path)
+    if limit < 1:
+        raise BadInput(f"--aux-lines must be 1 or more, not {limit}")
     if not path.is_file():
         raise BadInput(f"{path} not found; write one with `cardbot data cards --out DIR` and pass DIR/train.jsonl")
     records = [r for r in read_scenes(path)
