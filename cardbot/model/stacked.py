@@ -72,11 +72,11 @@ class Stacked:
                 _as_matrix(lambda x, w=wt: F.conv2d(x, w, None, 2, p, groups=n), wt.shape[1], n,
                            self.sizes[i + 1], wt.shape[0] // n, self.sizes[i + 2], bs)
                 for i, (wt, bs) in enumerate(self.down)]
-            self.up_maps = []
+            self.up_maps, self.up_padding = [], []  # the transposed layers' output_padding, for the grid's sizes
             for i, (wt, bs) in enumerate(self.up):
                 hw_in, hw_out = self.sizes[-1 - i], self.sizes[-2 - i]
-                extra = [hw_out[j] - ((hw_in[j] - 1) * 2 - 2 * p + self.k) for j in range(2)]  # output_padding
-                layer = (lambda x, w=wt, e=extra: F.conv_transpose2d(x, w, None, 2, p, e, groups=n))
+                self.up_padding.append([hw_out[j] - ((hw_in[j] - 1) * 2 - 2 * p + self.k) for j in range(2)])
+                layer = (lambda x, w=wt, e=self.up_padding[-1]: F.conv_transpose2d(x, w, None, 2, p, e, groups=n))
                 self.up_maps.append(_as_matrix(layer, wt.shape[0] // n, n, hw_in, wt.shape[1], hw_out, bs))
         self.head = ((cat(lambda m: m.head_conv.weight).contiguous(memory_format=torch.channels_last),
                       cat(lambda m: m.head_conv.bias))
@@ -136,22 +136,18 @@ class Stacked:
         k = self.k
         w_const = torch.bmm(rel.transpose(0, 1), w_c).transpose(0, 1)  # (B, M, C*k*k): the tiled channels' taps
         ones = v.new_ones(1, b * n, *v.shape[-2:])
-        sizes = [v.shape[-2:]]
-        out_hw = [-(-d // 2) for d in v.shape[-2:]]
-        tiled = F.conv2d(ones, w_const.reshape(-1, 1, k, k), stride=2, padding=p, groups=b * n).view(b, -1, *out_hw)
+        tiled = F.conv2d(ones, w_const.reshape(-1, 1, k, k), stride=2, padding=p, groups=b * n)
+        tiled = tiled.view(b, -1, *self.sizes[1])  # (B, M*C, ceil(H/2), ceil(W/2))
         z = F.elu(F.conv2d(v, w_v, bias, 2, p, groups=n) + tiled)
         skips = [z]
         for (wt, bs), mat in zip(self.down, self.down_maps):
-            sizes.append(z.shape[-2:])
             z = F.elu(_apply(mat, z, n) if mat is not None else F.conv2d(z, wt, bs, 2, p, groups=n))
             skips.append(z)
         skips.pop()
-        for i, ((wt, bs), mat) in enumerate(zip(self.up, self.up_maps)):
-            size = sizes[-1 - i]
+        for (wt, bs), mat, extra in zip(self.up, self.up_maps, self.up_padding):
             if mat is not None:
                 z = F.elu(_apply(mat, z, n))
             else:
-                extra = [size[j] - ((z.shape[-2 + j] - 1) * 2 - 2 * p + k) for j in range(2)]  # output_padding
                 z = F.elu(F.conv_transpose2d(z, wt, bs, 2, p, extra, groups=n))
             if skips:
                 skip = skips.pop()
