@@ -30,10 +30,12 @@ from .calibration import Calibration
 from .data.scenes import PlacedCard
 from .errors import CardbotError
 from .geometry import board_to_table
+from .language import tokenize
 
 CARD_COUNTS = (2, 3, 3, 4, 4, 5, 6)  # cards per deal: a Dobot reaches about five cards' worth of table
 VIEW_MARGIN_PX = 12.0  # every dealt card lies at least this far inside the frame
 PLACE_OK_MM = 10.0  # the paper's criterion: placed within 1 cm of the target
+BLOCKS_GAP_MM = 6.0  # a Blocks world's cards keep this gap, so a card turned a few degrees touches none
 REACH_MARGIN_MM = 5.0  # dealt cards and targets lie this far inside the task area
 # the checks that refuse an impossible instruction for the right reason: the card named is not
 # there, or several fit (by the words, or the model's pick is split between them)
@@ -251,15 +253,62 @@ class TrialMaker:
         return None
 
     def _from_blocks(self, index: int, rng) -> Optional[Trial]:
+        """A Blocks sentence on its own world, moved by whole pitches so that its block and target lie in
+        the task area (the arm reaches a few cards' worth of a Blocks board): a shift keeps every
+        relation, so the label stays exact for sentences that name no place on the board itself
+        ("the top edge"); of the world, the cards in view are dealt, and every card the sentence
+        names must be among them."""
+        from .training.augment import ABSOLUTE_WORDS
+
+        absolute = set(ABSOLUTE_WORDS)
         for _ in range(200):
             rec = self.blocks[int(rng.integers(len(self.blocks)))]
-            if not (self.reachable(rec.start_board) and self.reachable(rec.end_board)):
+            words = {t.text for t in tokenize(rec.instruction)}
+            if words & absolute:
                 continue
-            cards = tuple(c for c in rec.cards if self.in_view(c.position_board))
-            moved = next((c.code for c in cards if c.position_board == tuple(rec.start_board)), None)
-            if moved is not None and len(cards) >= 2:
-                return Trial(index, "blocks", rec.instruction, cards, moved, tuple(rec.end_board), kind="blocks")
+            shift = self._blocks_shift(rec.start_board, rec.end_board, rng)
+            if shift is None:
+                continue
+            moved_at = tuple(rec.start_board)
+            cards, moved = [], None
+            for c in rec.cards:
+                xy = (round(c.position_board[0] + shift[0], 6), round(c.position_board[1] + shift[1], 6))
+                if self.in_view(xy):
+                    cards.append(PlacedCard(c.code, *xy))
+                    moved = c.code if c.position_board == moved_at else moved
+            ranks = {t.number for t in tokenize(rec.instruction) if t.is_reference and t.number is not None}
+            seen = {int(c.code[:-1]) for c in cards if c.code[:-1].isdigit()}
+            crowded = self._crowded([c.position_board for c in cards])
+            if moved is None or len(cards) < 2 or not ranks <= seen or crowded:
+                continue
+            end = (rec.end_board[0] + shift[0], rec.end_board[1] + shift[1])
+            return Trial(index, "blocks", rec.instruction, tuple(cards), moved, end, kind="blocks")
         return None
+
+    def _crowded(self, points_board) -> bool:
+        """Two cards closer than BLOCKS_GAP_MM edge to edge (Blocks lie closer than dealt cards do)."""
+        mm = self.table_mm(points_board)  # (N, 2)
+        w, h = self.cal.card_size_mm
+        d = np.abs(mm[:, None, :] - mm[None, :, :])  # (N, N, 2)
+        close = (d[..., 0] < w + BLOCKS_GAP_MM) & (d[..., 1] < h + BLOCKS_GAP_MM)
+        return bool(np.triu(close, 1).any())
+
+    def _blocks_shift(self, start_board, end_board, rng) -> Optional[tuple[float, float]]:
+        """A shift by whole pitches (board units) that puts both points in the task area, drawn at
+        random; None when the move is longer than the task area is wide (most Blocks moves are)."""
+        from .data.cards_world import PITCH
+
+        pitch = np.asarray(self.cal.pitch_mm) / PITCH  # mm per board unit, x and y
+        lo = (self.area_lo_mm + REACH_MARGIN_MM) / pitch  # board units
+        hi = (self.area_hi_mm - REACH_MARGIN_MM) / pitch
+        pts = np.array([start_board, end_board], dtype=np.float64)  # (2, 2)
+        # whole-pitch shifts k with lo <= pts + k * PITCH <= hi for both points, per axis
+        k_lo = np.ceil((lo - pts.min(axis=0)) / PITCH - 1e-9).astype(int)
+        k_hi = np.floor((hi - pts.max(axis=0)) / PITCH + 1e-9).astype(int)
+        if np.any(k_hi < k_lo):
+            return None
+        i, j = (int(rng.integers(a, b + 1)) for a, b in zip(k_lo, k_hi))
+        return i * PITCH, j * PITCH
 
 
 # ---------------------------------------------------------------- the run

@@ -547,3 +547,95 @@ def test_the_loss_trains_towards_the_stated_anchors_where_they_are_known():
     unknown = anchor_end_loss(out, heat, target, has_end, steps, anchors=torch.full((1, 2, 2), float("nan")))
     assert float(with_anchors) < 1.0 < float(without)
     assert float(unknown) == pytest.approx(float(without))
+
+
+
+def test_named_blocks_are_the_anchors_a_blocks_end_is_learnt_from():
+    """A Blocks end on the lattice is reached by the table's centre plus a step (and by many blocks):
+    with `named_anchors` the loss trains towards the block the sentence names, and a row whose
+    named blocks reach nothing trains the gate alone."""
+    from cardbot.model.anchor_end import AnchorEndOutput, anchor_end_loss, explain, only_named
+
+    cards = torch.tensor([[-0.61, 0.05], [0.0, P], [2 * P + 1e-4, -P]])  # card 2 a hair off the lattice
+    cand = torch.cat([cards, torch.zeros(1, 2)]).T[None]  # (1, xy, 4)
+    valid = torch.ones(1, 4, dtype=torch.bool)
+    steps = (torch.arange(STEP_BINS) - (STEP_BINS - 1) / 2) * 0.5 * P
+    centre = (STEP_BINS - 1) // 2
+    target = torch.tensor([[P, -P]])  # one pitch left of card 2 ("left of block 2")
+    p, q, _, _ = explain(cand, valid, target, steps)
+    assert int(p) == int(q) and int(p) in (1, 3)  # without the names an exact choice (card 1, the table) wins
+    named = torch.full((1, 3, 2), float("nan"))
+    named[0, 2] = cards[2]
+    narrowed = only_named(cand, valid, named)
+    assert narrowed.tolist() == [[False, False, True, False]]
+    p, q, bins, rest = explain(cand, narrowed, target, steps)
+    assert (int(p), int(q)) == (2, 2) and bins[0].tolist() == [centre - 2, centre] and float(rest) < 1e-3
+    nowhere = torch.full((1, 3, 2), float("nan"))
+    nowhere[0, 0] = torch.tensor([0.4, 0.4])  # a point no choice is at: the row keeps every choice
+    assert only_named(cand, valid, nowhere).tolist() == valid.tolist()
+
+    w = torch.full((1, 2, 4), 1e-4)
+    w[0, :, 2] = 1.0  # both slots sure of card 2
+    w = w / w.sum(-1, keepdim=True)
+    sw = torch.full((1, 2, STEP_BINS), 1e-4)
+    sw[0, 0, centre - 2] = sw[0, 1, centre] = 1.0  # one pitch left
+    sw = sw / sw.sum(-1, keepdim=True)
+    out = AnchorEndOutput(target, torch.zeros(1), w, sw, cand, valid, torch.zeros(1, 2, 2), torch.zeros(1, 2),
+                          torch.ones(1))
+    has_end, heat = torch.ones(1, dtype=torch.bool), torch.full((1, 2), 0.5)
+    assert float(anchor_end_loss(out, heat, target, has_end, steps, named=named)) < 1.0 < float(
+        anchor_end_loss(out, heat, target, has_end, steps))
+    off = torch.full((1, 3, 2), float("nan"))
+    off[0, 0] = cards[0]  # named, but off the lattice: no step from it reaches the label
+    gate_only = float(anchor_end_loss(out, heat, target, has_end, steps, named=off))
+    assert gate_only == pytest.approx(float(torch.nn.functional.softplus(torch.zeros(1))), abs=1e-6)
+
+
+def test_a_blocks_sentence_names_the_blocks_its_numbers_refer_to():
+    """The end is read from the other blocks a sentence names; the moved one only when it names no other."""
+    from cardbot.training.encode import encode, named_objects
+    from cardbot.training.loop import build_vocab
+
+    blocks = tuple(SceneObject((0.1 * k, 0.0), _one_hot(k), 0.15, f"block {k + 1}") for k in range(4))
+    start = blocks[2].position_board  # block 3 moves
+    said = {"move block 3 to the left of block 1": [True, False, False, False],
+            "put box 3 between the 2 and block 4": [False, True, False, True],
+            "slide block 3 two spaces up": [False, False, True, False],
+            "move block 3 left of 2 blocks": [False, False, True, False]}  # "2 blocks" counts, names none
+    examples = [Example(text, blocks, start, (0.0, 0.5)) for text in said]
+    assert [named_objects(e) for e in examples] == list(said.values())
+    cards = (SceneObject((0.0, 0.0), _one_hot(2), 0.15, "3h"), SceneObject((0.3, 0.0), _one_hot(4), 0.15, "5s"))
+    card_line = Example("move the 3 left of the 5", cards, (0.0, 0.0), (0.1, 0.0))
+    assert named_objects(card_line) == [False, False]
+    ds, _ = encode(examples + [card_line], build_vocab(examples + [card_line], 20), 20)
+    assert ds.named.shape == (5, 4) and ds.named[:4].tolist() == list(said.values()) and not ds.named[4].any()
+    assert ds.take(torch.tensor([1])).named.tolist() == [said["put box 3 between the 2 and block 4"]]
+
+
+def test_the_training_loss_reads_named_blocks_only_when_asked():
+    """loss_fn with named_anchors scores the anchor end against the named blocks' cells after the
+    batch's augmentation; without the flag, as before. On the lattice the two targets differ."""
+    from cardbot.model.grid import rasterise
+    from cardbot.training.augment import AugmentConfig, Augmenter
+    from cardbot.training.encode import encode
+    from cardbot.training.loop import build_vocab, loss_fn
+
+    rng = random.Random(3)
+    examples = []
+    for _ in range(16):  # blocks on the lattice, "left of block k": the table and many blocks reach it exactly
+        cells = rng.sample([(i, j) for i in range(-3, 4) for j in range(-3, 4)], 4)
+        objs = tuple(SceneObject((i * P, j * P), _one_hot(k), 0.15, f"block {k + 1}") for k, (i, j) in enumerate(cells))
+        end = (objs[1].position_board[0] - P, objs[1].position_board[1])
+        examples.append(Example("move block 1 to the left of block 2", objs, objs[0].position_board, end))
+    cfg = LangUNetConfig(**TINY, end_anchor=True)
+    vocab = build_vocab(examples, cfg.n_identities)
+    model = LangUNet(LangUNetConfig(**{**cfg.to_dict(), "vocab_size": len(vocab)})).eval()
+    ds, _ = encode(examples, vocab, cfg.n_identities)
+    batch = Augmenter(vocab, cfg.n_identities, AugmentConfig())(ds, torch.Generator().manual_seed(0))
+    x, s, f = rasterise(model.config.grid(), batch.scene)
+    with torch.no_grad():
+        out = model(batch.tokens, batch.token_mask, x, s, f)
+        plain = float(loss_fn(out, batch, model, 1.0))
+        named = float(loss_fn(out, batch, model, 1.0, named_anchors=True))
+        again = float(loss_fn(out, batch, model, 1.0, named_anchors=False))
+    assert plain == again and abs(named - plain) > 1e-3

@@ -28,6 +28,34 @@ def test_trials_are_reachable_visible_and_deterministic(loop):
     assert len({t.instruction for t in trials}) == len(trials)
 
 
+def test_blocks_sentences_come_on_their_own_world_moved_into_the_task_area(loop, shared_dir):
+    """A Blocks world is shifted by whole pitches so its move fits the task area; the cards in view
+    are dealt (apart enough to be told apart), and every card the sentence names is among them."""
+    from cardbot.data.cards_blocks import blocks_as_cards
+    from cardbot.data.cards_world import PITCH
+    from cardbot.language import tokenize
+
+    records, _ = blocks_as_cards(shared_dir / "data" / "blocks" / "trainset.json.gz")
+    saved, loop.maker.blocks = loop.maker.blocks, records
+    try:
+        trials = [loop.maker.make(i, loop.seed) for i in range(3, 80, 4) if i % 10 != 9]
+    finally:
+        loop.maker.blocks = saved
+    blocks = [t for t in trials if t.source == "blocks"]
+    assert len(blocks) >= 5, [t.source for t in trials]
+    for t in blocks:
+        start = next(c.position_board for c in t.cards if c.code == t.moved)
+        shifts = [np.subtract(start, r.start_board) for r in records if r.instruction == t.instruction
+                  and np.allclose(np.subtract(t.end_board, r.end_board), np.subtract(start, r.start_board), atol=1e-5)]
+        assert shifts, t.instruction  # its world's move, shifted
+        assert np.allclose(shifts[0] / PITCH, np.round(shifts[0] / PITCH), atol=1e-4)  # by whole pitches
+        assert loop.maker.reachable(start) and loop.maker.reachable(t.end_board)
+        assert all(loop.maker.in_view(c.position_board) for c in t.cards)
+        assert not loop.maker._crowded([c.position_board for c in t.cards])
+        named = {x.number for x in tokenize(t.instruction) if x.is_reference and x.number is not None}
+        assert named <= {int(c.code[:-1]) for c in t.cards if c.code[:-1].isdigit()}
+
+
 def test_the_dealt_cards_are_where_the_calibration_says(loop):
     """Dealing goes board -> calibrated table -> arm -> true table: the detector, through the
     calibration, must see each card at its board position (a frame mix-up would show here)."""

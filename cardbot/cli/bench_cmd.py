@@ -128,10 +128,12 @@ def _write_report(path: Path, summary, results, shown, image, trials, seed, bloc
              f"whole run {wall_s:.0f} s.", "",
              "Each trial: a deal of 2-6 cards on the virtual table (the moved card and its target inside the "
              "calibrated task area), one instruction with an exact answer (held-out card-language phrasings"
-             + (f"; a quarter Blocks human sentences from `{blocks_path.name}` read as cards" if blocks_path
+             + (f"; a quarter Blocks human sentences from `{blocks_path.name}` read as cards, each on its own "
+                "world shifted by whole pitches to put its move in the task area" if blocks_path
                 and "blocks" in s.by_source else "")
              + (f"; Blocks human sentences from `{blocks_path.name}` were offered for a quarter of the trials, but "
-                "none had its card and target inside the task area, so held-out card phrasings stood in"
+                "no sentence's move (with every card it names in view, and no place on the board itself) fits "
+                "the task area however its world is shifted, so held-out card phrasings stood in"
                 if blocks_path and "blocks" not in s.by_source else "")
              + "), `say` with the simulated Dobot over the pty, and the true position the card ended at. One "
              "trial in ten names a card that is not on the table or that two cards fit: it must be refused, and "

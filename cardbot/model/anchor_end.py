@@ -162,6 +162,13 @@ def explain(candidates: torch.Tensor, valid: torch.Tensor, target: torch.Tensor,
     return p, q, bins[ar, p, q], rest.flatten(1)[ar, best]  # (rest: 0 or inf with a lattice)
 
 
+def only_named(candidates: torch.Tensor, valid: torch.Tensor, named: torch.Tensor) -> torch.Tensor:
+    """valid (B, K) narrowed to the choices at a named point (named (B, M, 2), NaN where not named),
+    on the rows where any is; other rows keep every choice."""
+    near = ((candidates[:, None, :, :] - named[:, :, :, None]).abs().sum(2) < EXPLAINED).any(1) & valid  # (B, K)
+    return torch.where(near.any(1, keepdim=True), near, valid)
+
+
 def given(candidates: torch.Tensor, valid: torch.Tensor, target: torch.Tensor, steps: torch.Tensor,
           anchors: torch.Tensor):
     """As `explain`, for anchors the data states (anchors (B, 2 slots, xy) board points, NaN where
@@ -182,15 +189,19 @@ def given(candidates: torch.Tensor, valid: torch.Tensor, target: torch.Tensor, s
 
 
 def anchor_end_loss(out: AnchorEndOutput, heat_end: torch.Tensor, target: torch.Tensor, has_end: torch.Tensor,
-                    steps: torch.Tensor, lattice: float = 0.0, anchors: torch.Tensor | None = None) -> torch.Tensor:
+                    steps: torch.Tensor, lattice: float = 0.0, anchors: torch.Tensor | None = None,
+                    named: torch.Tensor | None = None) -> torch.Tensor:
     """Sum over the batch: cross-entropies towards the anchors (either slot order) and step that
     explain the label (`explain`; only where some do: a Blocks end on the board's lattice may have none), and a
     logistic loss teaching the gate which end, this or the heat map's (heat_end (B, 2): its peak
     cell's point, as decoded at inference), is nearer the label. anchors (B, 2, 2), NaN where
     unknown: the data's own anchors (`given`), used instead of `explain`'s where known; on a lattice
-    many cards and steps reach a label exactly, and `explain` cannot tell which the sentence meant."""
+    many cards and steps reach a label exactly, and `explain` cannot tell which the sentence meant.
+    named (B, M, 2): points of the objects the sentence names, NaN elsewhere; where a row has any,
+    `explain` chooses among them only (a row they do not explain teaches the gate alone)."""
     with torch.no_grad():
-        p, q, bins, rest = explain(out.candidates, out.valid, target, steps, lattice)
+        valid = out.valid if named is None else only_named(out.candidates, out.valid, named)
+        p, q, bins, rest = explain(out.candidates, valid, target, steps, lattice)
         if anchors is not None and lattice == 0.0:
             known = ~anchors.isnan().any(-1).any(-1)  # (B,)
             gp, gq, gbins, grest = given(out.candidates, out.valid, target, steps, anchors)

@@ -107,7 +107,8 @@ def map_table(vocab: Vocabulary, pairs: list[tuple[str, str]]) -> torch.Tensor:
 
 
 # sentences with these words refer to the board itself, so the scene may not be shifted
-_ABSOLUTE = ["edge", "edges", "center", "centre", "centered", "centred", "middle", "table", "tables",
+# words that place something on the board itself: such a sentence means other spots once the scene moves
+ABSOLUTE_WORDS = ["edge", "edges", "center", "centre", "centered", "centred", "middle", "table", "tables",
              "board", "boards", "border", "grid", "corner", "corners", "halfway", "side", "sides", "screen"]
 
 
@@ -140,7 +141,7 @@ class Augmenter:
             self._context = (vocab.id("up"), vocab.id("right"), vocab.id("it"), vocab.id("directly"),
                              flags(_UP_PARTICLE_AFTER), flags(_RIGHT_ADVERB_BEFORE))
         self.absolute = torch.zeros(len(vocab), dtype=torch.bool)  # (V,)
-        for w in _ABSOLUTE:
+        for w in ABSOLUTE_WORDS:
             if w in vocab:
                 self.absolute[vocab.id(w)] = True
         # token id <-> object number (1..N_o); -1 where the token is not such a number
@@ -193,9 +194,10 @@ class Augmenter:
         if c.word_dropout > 0:
             drop = (torch.rand(tokens.shape, generator=gen) < c.word_dropout) & batch.token_mask
             tokens = torch.where(drop, torch.ones_like(tokens), tokens)
+        # anchors are only on rows it may not change; named marks objects, which keep their order here
         return EncodedSet(tokens, batch.token_mask, batch.refs,
                           SceneTensors(pos, ident, scene.sizes, scene.mask), start, end, batch.has_end,
-                          batch.augmentable, batch.anchors)  # anchors only on rows it may not change
+                          batch.augmentable, batch.anchors, batch.named)
 
     def transposed_tokens(self, tokens: torch.Tensor) -> torch.Tensor:
         """(B, T) token ids after x <-> y, with "up" as a particle and "right" as an adverb kept apart."""

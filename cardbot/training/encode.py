@@ -23,6 +23,7 @@ class EncodedSet:
     has_end: torch.Tensor  # (N,) bool
     augmentable: torch.Tensor | None = None  # (N,) bool: renumber/mirror/translate may touch it (None: all)
     anchors: torch.Tensor | None = None  # (N, 2, 2) Example.anchors_board, NaN where unknown (None: none known)
+    named: torch.Tensor | None = None  # (N, M) bool: the objects the sentence names by number ("block 6"; None: none)
 
     def __len__(self) -> int:
         return self.tokens.shape[0]
@@ -33,7 +34,8 @@ class EncodedSet:
                           SceneTensors(s.positions[idx], s.identities[idx], s.sizes[idx], s.mask[idx]),
                           self.start[idx], self.end[idx], self.has_end[idx],
                           None if self.augmentable is None else self.augmentable[idx],
-                          None if self.anchors is None else self.anchors[idx])
+                          None if self.anchors is None else self.anchors[idx],
+                          None if self.named is None else self.named[idx])
 
 
 def encode_tokens(texts: Sequence[str], vocab: Vocabulary,
@@ -76,4 +78,22 @@ def encode(examples: Sequence[Example], vocab: Vocabulary, n_identities: int,
             raise ValueError("an example with anchors must not be augmentable (the augmenter leaves anchors as they are)")
         nan = ((float("nan"),) * 2,) * 2
         anchors = torch.tensor([e.anchors_board or nan for e in examples], dtype=torch.float32)  # (N, 2, 2)
-    return EncodedSet(tokens, mask, refs, scene, start, end, has_end, aug, anchors), unknown
+    named = None
+    rows = [named_objects(e) for e in examples]
+    if any(any(r) for r in rows):
+        named = torch.zeros(scene.mask.shape, dtype=torch.bool)  # (N, M), M as the scene's padding
+        for k, r in enumerate(rows):
+            named[k, : len(r)] = torch.tensor(r, dtype=torch.bool)
+    return EncodedSet(tokens, mask, refs, scene, start, end, has_end, aug, anchors, named), unknown
+
+
+def named_objects(example: Example) -> list[bool]:
+    """Per object: the sentence names it by its number (an object labelled "block 6" and the token 6
+    used as a reference). The moved object counts only when no other is named: in "move 5 left of 7"
+    the end is read from the 7, in "move 5 two spaces left" from the 5. All False for objects
+    without a number label (card scenes state their anchors instead)."""
+    numbers = {t.number for t in tokenize(example.instruction) if t.is_reference and t.number is not None}
+    named = [o.label.startswith("block ") and o.label[6:].isdigit() and int(o.label[6:]) in numbers
+             for o in example.objects]
+    others = [n and o.position_board != tuple(example.start_board) for n, o in zip(named, example.objects)]
+    return others if any(others) else named

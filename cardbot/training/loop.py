@@ -46,6 +46,9 @@ class TrainConfig:
     #                         the rows the augmenter may change: all of a Blocks run, the Blocks sentences of a
     #                         card run (a Blocks teacher cannot read generated card scenes; see `Teacher`)
     distill_weight: float = 0.0  # weight of KL(teacher || model) on the start and end heat maps
+    named_anchors: bool = False  # the anchor end learns a Blocks end from the blocks its sentence names ("left of
+    #                              block 7": the 7), not from any block that explains the label (on the board's
+    #                              lattice nearly every block near the end does, so the choice was arbitrary)
     train_only: str = ""  # train only the parameters whose names start with this (e.g. "anchor_end."
     #                       to add the anchor end to a trained model and leave the rest as it was)
     seed: int = 0
@@ -75,7 +78,7 @@ def build_vocab(train: Sequence[Example], n_identities: int, min_count: int = 1)
 
 def loss_fn(out: LangUNetOutput, batch: EncodedSet, model: LangUNet, ce_weight: float,
             end_smoothing: float = 0.0, teacher_logits: torch.Tensor | None = None,
-            distill_weight: float = 0.0) -> torch.Tensor:
+            distill_weight: float = 0.0, named_anchors: bool = False) -> torch.Tensor:
     has_end = batch.has_end.float()  # (B,)
     l_start = (out.start - batch.start).abs().sum(1)  # (B,) MAE over x and y
     l_end = (out.end - batch.end).abs().sum(1) * has_end  # (B,) masked where there is no end
@@ -103,8 +106,12 @@ def loss_fn(out: LangUNetOutput, batch: EncodedSet, model: LangUNet, ce_weight: 
         with torch.no_grad():  # the heat map's end as inference decodes it: its peak cell's point
             peak = out.heat_end.reshape(b, -1).argmax(1)  # (B,)
             heat_peak = out.end_coords.reshape(b, 2, -1)[torch.arange(b), :, peak]  # (B, 2)
+        named = None
+        if named_anchors and batch.named is not None:  # the named objects' points after augmentation
+            pos = batch.scene.positions.to(batch.end.device)  # (B, M, 2)
+            named = torch.where(batch.named[..., None], pos, torch.full_like(pos, float("nan")))
         loss = loss + anchor_end_loss(out.anchor, heat_peak, batch.end, batch.has_end,
-                                      model.anchor_end.steps, lattice, batch.anchors) / b
+                                      model.anchor_end.steps, lattice, batch.anchors, named) / b
     return loss
 
 
@@ -310,7 +317,7 @@ def train(train_examples: Sequence[Example], dev_examples: Sequence[Example], ou
                     with torch.no_grad():  # the teacher sees the same augmented batch, on the rows it reads
                         teacher_logits = _teacher_logits(teacher, inputs, batch.augmentable, out_b.logits)
                 loss = loss_fn(out_b, _to(batch, device), model, cfg.ce_weight, cfg.end_smoothing,
-                               teacher_logits, cfg.distill_weight)
+                               teacher_logits, cfg.distill_weight, cfg.named_anchors)
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
                 if cfg.grad_clip > 0:
@@ -390,7 +397,8 @@ def _to(b: EncodedSet, device: torch.device) -> EncodedSet:
     return EncodedSet(b.tokens.to(device), b.token_mask.to(device), b.refs.to(device), b.scene,
                       b.start.to(device), b.end.to(device), b.has_end.to(device),
                       None if b.augmentable is None else b.augmentable.to(device),
-                      None if b.anchors is None else b.anchors.to(device))
+                      None if b.anchors is None else b.anchors.to(device),
+                      None if b.named is None else b.named.to(device))
 
 
 def _now() -> str:
