@@ -175,7 +175,7 @@ def test_walkthrough_typed_in_a_terminal_with_a_redo_and_ctrl_c(isolated_home, t
         term.type("\n")
         term.expect(r"\? point 1/6: place one card")
         term.type("\x03")
-        code = term.wait()
+        code = term.wait(90.0)  # a hang, not speed: on a loaded 2-core host 30 s was once too short
         assert code == 130
         lines = [ln for ln in term.text.splitlines() if "interrupted" in ln]
         assert len(lines) == 1 and "arm was stopped and its pump turned off" in lines[0]
