@@ -107,9 +107,8 @@ def map_table(vocab: Vocabulary, pairs: list[tuple[str, str]]) -> torch.Tensor:
 
 
 # sentences with these words refer to the board itself, so the scene may not be shifted
-# words that place something on the board itself: such a sentence means other spots once the scene moves
 ABSOLUTE_WORDS = ["edge", "edges", "center", "centre", "centered", "centred", "middle", "table", "tables",
-             "board", "boards", "border", "grid", "corner", "corners", "halfway", "side", "sides", "screen"]
+                  "board", "boards", "border", "grid", "corner", "corners", "halfway", "side", "sides", "screen"]
 
 
 class Augmenter:

@@ -47,8 +47,8 @@ class TrainConfig:
     #                         card run (a Blocks teacher cannot read generated card scenes; see `Teacher`)
     distill_weight: float = 0.0  # weight of KL(teacher || model) on the start and end heat maps
     named_anchors: bool = False  # the anchor end learns a Blocks end from the blocks its sentence names ("left of
-    #                              block 7": the 7), not from any block that explains the label (on the board's
-    #                              lattice nearly every block near the end does, so the choice was arbitrary)
+    #                              block 7": the 7), not from any choice that reaches the label (on the board's
+    #                              lattice the table's centre and most blocks near the end do: it was arbitrary)
     train_only: str = ""  # train only the parameters whose names start with this (e.g. "anchor_end."
     #                       to add the anchor end to a trained model and leave the rest as it was)
     seed: int = 0
