@@ -30,7 +30,7 @@ from .calibration import Calibration
 from .data.scenes import PlacedCard
 from .errors import CardbotError
 from .geometry import board_to_table
-from .language import tokenize
+from .language import referenced_numbers, tokenize
 
 CARD_COUNTS = (2, 3, 3, 4, 4, 5, 6)  # cards per deal: a Dobot reaches about five cards' worth of table
 VIEW_MARGIN_PX = 12.0  # every dealt card lies at least this far inside the frame
@@ -263,8 +263,8 @@ class TrialMaker:
         absolute = set(ABSOLUTE_WORDS)
         for _ in range(200):
             rec = self.blocks[int(rng.integers(len(self.blocks)))]
-            words = {t.text for t in tokenize(rec.instruction)}
-            if words & absolute:
+            tokens = tokenize(rec.instruction)
+            if {t.text for t in tokens} & absolute:
                 continue
             shift = self._blocks_shift(rec.start_board, rec.end_board, rng)
             if shift is None:
@@ -276,7 +276,7 @@ class TrialMaker:
                 if self.in_view(xy):
                     cards.append(PlacedCard(c.code, *xy))
                     moved = c.code if c.position_board == moved_at else moved
-            ranks = {t.number for t in tokenize(rec.instruction) if t.is_reference and t.number is not None}
+            ranks = referenced_numbers(tokens)
             seen = {int(c.code[:-1]) for c in cards if c.code[:-1].isdigit()}
             crowded = self._crowded([c.position_board for c in cards])
             if moved is None or len(cards) < 2 or not ranks <= seen or crowded:

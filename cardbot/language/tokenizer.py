@@ -79,5 +79,10 @@ def _is_reference(value: int, form: str, before: str, after: str) -> bool:
     return form == "digits"  # bare digits in this corpus nearly always name blocks; words count
 
 
+def referenced_numbers(tokens: list[Token]) -> set[int]:
+    """The numbers a tokenised sentence uses to name objects ("block 6", "card 5"), not counts."""
+    return {t.number for t in tokens if t.is_reference and t.number is not None}
+
+
 def token_texts(text: str) -> list[str]:
     return [t.text for t in tokenize(text)]

@@ -8,7 +8,7 @@ from typing import Sequence
 import torch
 
 from ..data import Example
-from ..language import Vocabulary, tokenize
+from ..language import Token, Vocabulary, referenced_numbers, tokenize
 from ..model.grid import SceneTensors, scene_tensors
 
 
@@ -42,7 +42,11 @@ def encode_tokens(texts: Sequence[str], vocab: Vocabulary,
                   repair: bool = False) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, list[str]]:
     """(tokens (N, T), mask (N, T), refs (N, T), unknown words) for sentences; `repair`: typos
     one edit from a known word are read as that word (language/spelling.py), as `say` reads them."""
-    toks = [tokenize(t) for t in texts]
+    return _token_ids([tokenize(t) for t in texts], vocab, repair)
+
+
+def _token_ids(toks: list[list[Token]], vocab: Vocabulary,
+               repair: bool) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, list[str]]:
     t_max = max(1, max(len(t) for t in toks))
     ids = torch.zeros(len(toks), t_max, dtype=torch.long)
     refs = torch.zeros(len(toks), t_max, dtype=torch.bool)
@@ -62,7 +66,8 @@ def encode(examples: Sequence[Example], vocab: Vocabulary, n_identities: int,
            augmentable: Sequence[bool] | None = None, repair: bool = False) -> tuple[EncodedSet, list[str]]:
     """`augmentable` (one per example, default all): which examples the augmenter may change;
     generated card scenes are not (their sentences use words the mirror tables do not know)."""
-    tokens, mask, refs, unknown = encode_tokens([e.instruction for e in examples], vocab, repair)
+    toks = [tokenize(e.instruction) for e in examples]  # once: the ids and the named objects read them
+    tokens, mask, refs, unknown = _token_ids(toks, vocab, repair)
     scene = scene_tensors([e.objects for e in examples], n_identities)
     start = torch.tensor([e.start_board for e in examples], dtype=torch.float32)
     has_end = torch.tensor([e.end_board is not None for e in examples])
@@ -79,7 +84,7 @@ def encode(examples: Sequence[Example], vocab: Vocabulary, n_identities: int,
         nan = ((float("nan"),) * 2,) * 2
         anchors = torch.tensor([e.anchors_board or nan for e in examples], dtype=torch.float32)  # (N, 2, 2)
     named = None
-    rows = [named_objects(e) for e in examples]
+    rows = [named_objects(e, t) for e, t in zip(examples, toks)]
     if any(any(r) for r in rows):
         named = torch.zeros(scene.mask.shape, dtype=torch.bool)  # (N, M), M as the scene's padding
         for k, r in enumerate(rows):
@@ -87,12 +92,12 @@ def encode(examples: Sequence[Example], vocab: Vocabulary, n_identities: int,
     return EncodedSet(tokens, mask, refs, scene, start, end, has_end, aug, anchors, named), unknown
 
 
-def named_objects(example: Example) -> list[bool]:
+def named_objects(example: Example, tokens: list[Token] | None = None) -> list[bool]:
     """Per object: the sentence names it by its number (an object labelled "block 6" and the token 6
     used as a reference). The moved object counts only when no other is named: in "move 5 left of 7"
     the end is read from the 7, in "move 5 two spaces left" from the 5. All False for objects
-    without a number label (card scenes state their anchors instead)."""
-    numbers = {t.number for t in tokenize(example.instruction) if t.is_reference and t.number is not None}
+    without a number label (card scenes state their anchors instead). tokens: the sentence's, if at hand."""
+    numbers = referenced_numbers(tokenize(example.instruction) if tokens is None else tokens)
     named = [o.label.startswith("block ") and o.label[6:].isdigit() and int(o.label[6:]) in numbers
              for o in example.objects]
     others = [n and o.position_board != tuple(example.start_board) for n, o in zip(named, example.objects)]
