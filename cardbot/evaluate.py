@@ -158,3 +158,39 @@ def blocks_examples_for(loaded, path) -> list[Example]:
 
         return blocks_as_card_examples(path)
     return load_blocks(path)
+
+
+def move_group(example: Example) -> str:
+    """The lines that are not independent draws: a Blocks source "file:world/group/sentence" gives its
+    world's move "file:world/group" (several people described each move); any other line is its own."""
+    head, _, tail = example.source.rpartition("/")
+    return head if head else example.source
+
+
+def clustered_se(values: Sequence[float], groups: Sequence[str]) -> float:
+    """Standard error of the mean of per-line values (1.0 right, 0.0 wrong; or a paired difference of
+    two models) when lines of one group are correlated: the cluster-robust estimate
+    G/(G-1) * sum over groups of (their summed deviations from the mean)^2 / N^2. NaN below 2 groups."""
+    if len(values) != len(groups):
+        raise ValueError(f"{len(values)} values but {len(groups)} groups")
+    n = len(values)
+    sums: dict[str, float] = {}
+    mean = sum(values) / n if n else 0.0
+    for v, g in zip(values, groups):
+        sums[g] = sums.get(g, 0.0) + (v - mean)
+    g_count = len(sums)
+    if g_count < 2:
+        return float("nan")
+    return (g_count / (g_count - 1) * sum(s * s for s in sums.values())) ** 0.5 / n
+
+
+def paired_comparison(ok: Sequence[bool], ok_other: Sequence[bool], groups: Sequence[str]) -> dict:
+    """Two models on the same lines: {"ta", "ta_other", "diff" (ta - ta_other), "diff_se", "ta_se"}.
+    Paired, so the hard lines both miss cancel: the difference's error is far below either TA's."""
+    if not ok or len(ok) != len(ok_other):
+        raise ValueError(f"{len(ok)} and {len(ok_other)} lines: compare two models on the same, non-empty lines")
+    a = [float(v) for v in ok]
+    b = [float(v) for v in ok_other]
+    d = [x - y for x, y in zip(a, b)]
+    return {"ta": sum(a) / len(a), "ta_other": sum(b) / len(b), "diff": sum(d) / len(d),
+            "diff_se": clustered_se(d, groups), "ta_se": clustered_se(a, groups)}

@@ -13,6 +13,9 @@ from .common import err, new_app, out, settings_of
 eval_app = new_app("Score a model on labelled data.")
 NoRepairOpt = Annotated[bool, typer.Option("--no-repair", help="Read typos as <unk> (the paper's tokenisation) "
                                            "instead of repairing them as `say` does.")]
+AgainstOpt = Annotated[Optional[Path], typer.Option(
+    "--against", help="A second checkpoint to compare on the same lines: the TA difference with its standard "
+    "error, paired by line and clustered by move (a Blocks move's sentences are not independent).")]
 
 DEFAULT_BLOCKS_WEIGHTS = "blocks-lang-unet.pt"
 DEFAULT_CARDS_WEIGHTS = "cardbot-lang-unet.pt"
@@ -39,12 +42,14 @@ def blocks(
     weights: Annotated[Optional[Path], typer.Option("--weights", help="Checkpoint (default: the shipped one).")] = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print JSON for scripts.")] = False,
     no_repair: NoRepairOpt = False,
+    against: AgainstOpt = None,
 ) -> None:
     """Start/end MSE, tolerable accuracy (|dx|, |dy| < 0.05) and mean distance in block lengths."""
     from ..evaluate import blocks_examples_for
 
     path = resolve_weights(weights, settings_of(ctx).weights)
-    _score(path, lambda loaded: blocks_examples_for(loaded, file), file, as_json, no_repair)  # "block" -> "card" for a card model
+    _score(path, lambda loaded: blocks_examples_for(loaded, file), file, as_json, no_repair,  # "block" -> "card" for a card model
+           against=against)
 
 
 @eval_app.command("scenes")
@@ -57,6 +62,7 @@ def scenes(
     by_phrasing: Annotated[bool, typer.Option(
         "--by-phrasing", help="Also the TA of the lines made with each phrasing (the lines' \"template\", as "
         "`cardbot data cards` writes it), worst end first.")] = False,
+    against: AgainstOpt = None,
 ) -> None:
     """The same metrics on card scenes; refusal lines are skipped, selections score the start only."""
     from ..data.scenes import SceneFileError, is_scored, read_scenes
@@ -88,7 +94,8 @@ def scenes(
                 sorted(rows.items(), key=lambda kv: (_worst_first(kv[1]), kv[0]))}
 
     path = resolve_weights(weights, settings_of(ctx).weights, DEFAULT_CARDS_WEIGHTS)
-    _score(path, examples_of, file, as_json, no_repair, ("by_phrasing", phrasings) if by_phrasing else None)
+    _score(path, examples_of, file, as_json, no_repair, ("by_phrasing", phrasings) if by_phrasing else None,
+           against=against)
 
 
 def _worst_first(row: dict) -> tuple:
@@ -96,9 +103,11 @@ def _worst_first(row: dict) -> tuple:
     return (end if end is not None else 2.0, row["start_ta"])
 
 
-def _score(path: Path, examples_of, file: Path, as_json: bool, no_repair: bool, more=None) -> None:
+def _score(path: Path, examples_of, file: Path, as_json: bool, no_repair: bool, more=None,
+           against: Optional[Path] = None) -> None:
     """Load the checkpoint, make its examples (examples_of(loaded)), score and print them; more:
-    (key, f(loaded, examples) -> {name: row}) adds a breakdown (JSON key, else a table after)."""
+    (key, f(loaded, examples) -> {name: row}) adds a breakdown (JSON key, else a table after);
+    against: a second checkpoint scored on the same lines, compared pair by pair (JSON key "against")."""
     import torch
 
     from ..evaluate import evaluate_examples
@@ -106,12 +115,55 @@ def _score(path: Path, examples_of, file: Path, as_json: bool, no_repair: bool, 
 
     torch.set_num_threads(1)
     loaded = load_model(path)
+    other = load_model(against) if against is not None else None  # a bad second file fails before any scoring
     examples = examples_of(loaded)
     metrics, unknown = evaluate_examples(loaded.model, loaded.vocab, examples, repair=not no_repair)
     extra = {more[0]: more[1](loaded, examples)} if more is not None else {}
-    show_metrics(metrics, unknown, as_json, f"{file.name}: {metrics['n']} instructions ({path.name})", extra)
-    if extra and not as_json:
-        _breakdown_table(*next(iter(extra.items())))
+    if other is not None:
+        extra["against"] = _compare(loaded, examples, other, examples_of(other), against, no_repair)
+    show_metrics(metrics, unknown, as_json, f"{file.name}: {metrics['n']} instructions ({path.name})",
+                 extra)
+    if not as_json:
+        for key, rows in extra.items():
+            if key == "against":
+                _comparison_table(rows, path.name)
+            else:
+                _breakdown_table(key, rows)
+
+
+def _compare(loaded, examples, other, other_examples, other_path: Path, no_repair: bool) -> dict:
+    """{"weights": name, "groups": moves, "start"/"end": paired_comparison} of loaded against other."""
+    from ..errors import BadInput
+    from ..evaluate import correct_lines, move_group, paired_comparison
+
+    if [e.source for e in examples] != [e.source for e in other_examples]:
+        raise BadInput(f"{other_path} reads this file as other lines than the first weights do; "
+                       "compare two models of one kind (two card models, or two Blocks models)")
+    groups = [move_group(e) for e in examples]
+    ok_start, ok_end, has_end = correct_lines(loaded.model, loaded.vocab, examples, repair=not no_repair)
+    o_start, o_end, _ = correct_lines(other.model, other.vocab, other_examples, repair=not no_repair)
+    ends = [k for k, h in enumerate(has_end) if h]
+    return {"weights": other_path.name, "groups": len(set(groups)),
+            "start": paired_comparison(ok_start, o_start, groups),
+            "end": paired_comparison([ok_end[k] for k in ends], [o_end[k] for k in ends], [groups[k] for k in ends])
+            if ends else None}  # selections only
+
+
+def _comparison_table(c: dict, name: str) -> None:
+    from rich.table import Table
+
+    table = Table(title=f"{name} against {c['weights']}: TA, paired by line; standard errors over "
+                        f"{c['groups']} moves")
+    for col in ("point", name, c["weights"], "difference", "its s.e."):
+        table.add_column(col, justify="right")
+    for point in ("start", "end"):
+        r = c[point]
+        if r is None:  # no line has an end
+            table.add_row(point, "-", "-", "-", "-")
+            continue
+        table.add_row(point, f"{r['ta']:.2%} ± {100 * r['ta_se']:.1f}", f"{r['ta_other']:.2%}",
+                      f"{100 * r['diff']:+.2f} points", f"{100 * r['diff_se']:.2f}")
+    out.print(table)
 
 
 def _breakdown_table(key: str, rows: dict) -> None:
