@@ -97,6 +97,23 @@ def test_selections_only_give_a_null_end_and_refusals_are_skipped(card_model, tm
     assert t.exit_code == 0 and "end" in t.stdout
 
 
+def test_against_pairs_two_card_models_line_by_line_and_selections_have_no_end(card_model, tmp_path):
+    weights, d = card_model
+    records = make_records(40, 7, "heldout")
+    write_scenes(d / "h2.jsonl", records)
+    r = _run("scenes", str(d / "h2.jsonl"), "--weights", str(weights), "--against", str(weights), "--json")
+    assert r.exit_code == 0, r.output
+    c = json.loads(r.stdout.strip().splitlines()[-1])["against"]
+    hand = _by_hand(weights, records)
+    assert c["groups"] == hand["n"]  # a generated line is its own move
+    assert c["start"]["ta"] == c["start"]["ta_other"] == pytest.approx(hand["start"]) and c["start"]["diff"] == 0
+    sel = [x for x in make_records(80, 2, "train") if x.end_board is None][:4]
+    write_scenes(tmp_path / "sel.jsonl", sel)
+    r = _run("scenes", str(tmp_path / "sel.jsonl"), "--weights", str(weights), "--against", str(weights), "--json")
+    assert r.exit_code == 0, r.output
+    assert json.loads(r.stdout.strip().splitlines()[-1])["against"]["end"] is None
+
+
 def test_metrics_json_nulls_a_missing_end():
     nan = float("nan")
     m = {"n": 2, "start": {"mse": 0.0, "ta": 1.0, "mean_blocks": 0.0}, "end": {"mse": nan, "ta": nan, "mean_blocks": nan}}
