@@ -163,7 +163,7 @@ def blocks_examples_for(loaded, path) -> list[Example]:
 def move_group(example: Example) -> str:
     """The lines that are not independent draws: a Blocks source "file:world/group/sentence" gives its
     world's move "file:world/group" (several people described each move); any other line is its own."""
-    head, _, tail = example.source.rpartition("/")
+    head = example.source.rpartition("/")[0]
     return head if head else example.source
 
 

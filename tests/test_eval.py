@@ -1,7 +1,9 @@
 """The paper's metrics against hand-computed cases, and `cardbot eval blocks` end to end."""
 
+import gzip
 import json
 import math
+import random
 
 import pytest
 import torch
@@ -116,6 +118,20 @@ def test_eval_cli_against_a_second_model(tmp_path):
     assert self_cmp["end"]["diff"] == 0 and self_cmp["end"]["diff_se"] == 0
     r = CliRunner().invoke(_app(), ["eval", "blocks", str(dev_file), "--weights", str(a), "--against", str(b)])
     assert r.exit_code == 0 and "against b.pt" in r.output and "points" in r.output
+
+    from test_train import _world
+    one = tmp_path / "one.json.gz"  # a single move: no standard error, and strict JSON says null
+    with gzip.open(one, "wt") as f:
+        f.write(json.dumps(_world(random.Random(3), 1)) + "\n")
+    r = CliRunner().invoke(_app(), ["eval", "blocks", str(one), "--weights", str(a), "--against", str(b), "--json"])
+    assert r.exit_code == 0, r.output
+
+    def no_nan(name):
+        raise AssertionError(f"{name} in JSON")
+    c = json.loads(r.stdout.strip().splitlines()[-1], parse_constant=no_nan)["against"]
+    assert c["groups"] == 1 and c["end"]["diff_se"] is None and c["end"]["ta_se"] is None
+    t = CliRunner().invoke(_app(), ["eval", "blocks", str(one), "--weights", str(a), "--against", str(b)])
+    assert t.exit_code == 0 and "points" in t.output
 
 
 def test_eval_cli_bad_weights_is_one_red_line(tmp_path):

@@ -143,10 +143,13 @@ def _compare(loaded, examples, other, other_examples, other_path: Path, no_repai
     ok_start, ok_end, has_end = correct_lines(loaded.model, loaded.vocab, examples, repair=not no_repair)
     o_start, o_end, _ = correct_lines(other.model, other.vocab, other_examples, repair=not no_repair)
     ends = [k for k, h in enumerate(has_end) if h]
+
+    def finite(row: dict) -> dict:  # one move has no standard error: null in JSON, not NaN
+        return {k: (None if v != v else v) for k, v in row.items()}
     return {"weights": other_path.name, "groups": len(set(groups)),
-            "start": paired_comparison(ok_start, o_start, groups),
-            "end": paired_comparison([ok_end[k] for k in ends], [o_end[k] for k in ends], [groups[k] for k in ends])
-            if ends else None}  # selections only
+            "start": finite(paired_comparison(ok_start, o_start, groups)),
+            "end": finite(paired_comparison([ok_end[k] for k in ends], [o_end[k] for k in ends],
+                                            [groups[k] for k in ends])) if ends else None}  # selections only
 
 
 def _comparison_table(c: dict, name: str) -> None:
@@ -161,8 +164,9 @@ def _comparison_table(c: dict, name: str) -> None:
         if r is None:  # no line has an end
             table.add_row(point, "-", "-", "-", "-")
             continue
-        table.add_row(point, f"{r['ta']:.2%} ± {100 * r['ta_se']:.1f}", f"{r['ta_other']:.2%}",
-                      f"{100 * r['diff']:+.2f} points", f"{100 * r['diff_se']:.2f}")
+        ta_se = "" if r["ta_se"] is None else f" ± {100 * r['ta_se']:.1f}"
+        diff_se = "-" if r["diff_se"] is None else f"{100 * r['diff_se']:.2f}"
+        table.add_row(point, f"{r['ta']:.2%}{ta_se}", f"{r['ta_other']:.2%}", f"{100 * r['diff']:+.2f} points", diff_se)
     out.print(table)
 
 
