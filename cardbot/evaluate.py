@@ -61,33 +61,41 @@ def predict_encoded(model: LangUNet, data, batch_size: int = 256) -> tuple[torch
     return torch.cat(starts), torch.cat(ends)
 
 
-def evaluate_encoded(model: LangUNet, data) -> dict:
-    start, end = predict_encoded(model, data)
+def _metrics(data, start: torch.Tensor, end: torch.Tensor) -> dict:
     has_end = data.has_end
     return {"n": len(data), "start": point_metrics(start, data.start).to_dict(),
             "end": point_metrics(end[has_end], data.end[has_end]).to_dict()}
 
 
-def evaluate_examples(model: LangUNet, vocab: Vocabulary, examples: Sequence[Example],
-                      repair: bool = True) -> tuple[dict, list[str]]:
-    """Metrics dict {"n", "start": {...}, "end": {...}} and the words the vocabulary lacked.
+def evaluate_encoded(model: LangUNet, data) -> dict:
+    return _metrics(data, *predict_encoded(model, data))
+
+
+def score_lines(model: LangUNet, vocab: Vocabulary, examples: Sequence[Example], tolerance: float = TOLERANCE,
+                repair: bool = True) -> tuple[dict, list[str], tuple[list[bool], list[bool], list[bool]]]:
+    """One prediction pass: the metrics dict {"n", "start": {...}, "end": {...}}, the words the
+    vocabulary lacked, and per example (start within tolerance, end within tolerance, has an end).
     `repair`: read typos as `say` does (language/spelling.py); False reads them as <unk>."""
     from .training.encode import encode
 
     data, unknown = encode(examples, vocab, model.config.n_identities, repair=repair)
-    return evaluate_encoded(model, data), unknown
+    start, end = predict_encoded(model, data)
+    ok_start = ((start - data.start).abs() < tolerance).all(1).tolist()  # (N,)
+    ok_end = ((end - data.end).abs() < tolerance).all(1).tolist()
+    return _metrics(data, start, end), unknown, (ok_start, ok_end, data.has_end.tolist())
+
+
+def evaluate_examples(model: LangUNet, vocab: Vocabulary, examples: Sequence[Example],
+                      repair: bool = True) -> tuple[dict, list[str]]:
+    """Metrics dict {"n", "start": {...}, "end": {...}} and the words the vocabulary lacked."""
+    metrics, unknown, _ = score_lines(model, vocab, examples, repair=repair)
+    return metrics, unknown
 
 
 def correct_lines(model: LangUNet, vocab: Vocabulary, examples: Sequence[Example], tolerance: float = TOLERANCE,
                   repair: bool = True) -> tuple[list[bool], list[bool], list[bool]]:
     """Per example: (start within tolerance, end within tolerance, has an end)."""
-    from .training.encode import encode
-
-    data, _ = encode(examples, vocab, model.config.n_identities, repair=repair)
-    start, end = predict_encoded(model, data)
-    ok_start = ((start - data.start).abs() < tolerance).all(1).tolist()  # (N,)
-    ok_end = ((end - data.end).abs() < tolerance).all(1).tolist()
-    return ok_start, ok_end, data.has_end.tolist()
+    return score_lines(model, vocab, examples, tolerance, repair)[2]
 
 
 def ta_by_group(model: LangUNet, vocab: Vocabulary, examples: Sequence[Example], start_groups: Sequence[str],

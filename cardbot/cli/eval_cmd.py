@@ -110,17 +110,17 @@ def _score(path: Path, examples_of, file: Path, as_json: bool, no_repair: bool, 
     against: a second checkpoint scored on the same lines, compared pair by pair (JSON key "against")."""
     import torch
 
-    from ..evaluate import evaluate_examples
+    from ..evaluate import score_lines
     from ..model.checkpoint import load_model
 
     torch.set_num_threads(1)
     loaded = load_model(path)
     other = load_model(against) if against is not None else None  # a bad second file fails before any scoring
     examples = examples_of(loaded)
-    metrics, unknown = evaluate_examples(loaded.model, loaded.vocab, examples, repair=not no_repair)
+    metrics, unknown, lines = score_lines(loaded.model, loaded.vocab, examples, repair=not no_repair)
     extra = {more[0]: more[1](loaded, examples)} if more is not None else {}
     if other is not None:
-        extra["against"] = _compare(loaded, examples, other, examples_of(other), against, no_repair)
+        extra["against"] = _compare(examples, lines, other, examples_of(other), against, no_repair)
     show_metrics(metrics, unknown, as_json, f"{file.name}: {metrics['n']} instructions ({path.name})",
                  extra)
     if not as_json:
@@ -131,8 +131,9 @@ def _score(path: Path, examples_of, file: Path, as_json: bool, no_repair: bool, 
                 _breakdown_table(key, rows)
 
 
-def _compare(loaded, examples, other, other_examples, other_path: Path, no_repair: bool) -> dict:
-    """{"weights": name, "groups": moves, "start"/"end": paired_comparison} of loaded against other."""
+def _compare(examples, lines, other, other_examples, other_path: Path, no_repair: bool) -> dict:
+    """{"weights": name, "groups": moves, "start"/"end": paired_comparison} of the first model's lines
+    (score_lines' per-example results) against the other model's on the same examples."""
     from ..errors import BadInput
     from ..evaluate import correct_lines, move_group, paired_comparison
 
@@ -140,7 +141,7 @@ def _compare(loaded, examples, other, other_examples, other_path: Path, no_repai
         raise BadInput(f"{other_path} reads this file as other lines than the first weights do; "
                        "compare two models of one kind (two card models, or two Blocks models)")
     groups = [move_group(e) for e in examples]
-    ok_start, ok_end, has_end = correct_lines(loaded.model, loaded.vocab, examples, repair=not no_repair)
+    ok_start, ok_end, has_end = lines
     o_start, o_end, _ = correct_lines(other.model, other.vocab, other_examples, repair=not no_repair)
     ends = [k for k, h in enumerate(has_end) if h]
 
