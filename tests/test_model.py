@@ -282,3 +282,35 @@ def test_ensemble_members_in_one_grouped_pass_match_them_one_by_one(flags):
         ens.members[1].out.bias.add_(1.0)
         one_by_one.members[1].out.bias.add_(1.0)
     assert torch.allclose(ens(*inputs).heat_end, one_by_one(*inputs).heat_end, atol=1e-5)
+
+
+def test_card_model_ensemble_side_by_side_gives_each_members_own_output():
+    """The card model's ensemble (start relation, anchor end with named anchors and the moved card):
+    the U-Nets and encoders run as one grouped pass, each member's heads on its share of it, the
+    scene's card features made once; every member's output equals that member run alone, with and
+    without padding (the encoders as one only without)."""
+    from cardbot.model import stacked
+    from cardbot.model.lang_unet import LangUNetEnsemble
+
+    torch.manual_seed(4)
+    flags = dict(second_anchor=True, heads=7, anchor_lines=True, end_anchor=True, anchor_named=True,
+                 anchor_self=True, start_relation=True, end_offset=True, n_identities=20)
+    c = LangUNetConfig(vocab_size=50, channels=8, embed_dim=8, lstm_hidden=8, **flags)
+    assert stacked.supports(c, heads=True) and not stacked.supports(c)
+    assert not stacked.supports(LangUNetConfig(**{**c.to_dict(), "tta_mirror": True}), heads=True)
+    ens = LangUNetEnsemble(c, 3).eval()
+    with torch.no_grad():  # every weight random, the heads' zero-initialised ones too, so every path counts
+        for p in ens.parameters():
+            p.normal_(0.0, 0.2)
+    tokens, mask, *scene = _inputs(c)
+    full = torch.where(mask, tokens, 5), torch.ones_like(mask)
+    for inputs in ((tokens, mask, *scene), (*full, *scene)):
+        got = ens.member_outputs(*inputs)
+        ref = ens.member_outputs(*inputs, side_by_side=False)
+        for g, r in zip(got, ref):
+            assert torch.allclose(g.raw, r.raw, rtol=1e-4, atol=1e-4) and torch.allclose(g.end, r.end, atol=1e-5)
+            for a, b in zip(g.anchor, r.anchor):
+                assert torch.allclose(a.float(), b.float(), rtol=1e-4, atol=1e-5)
+        assert not torch.allclose(got[0].raw, got[1].raw)  # members differ: each got its own share
+    out = ens(*inputs)
+    assert out.start.shape == out.end.shape == (3, 2) and out.anchor.gate_logit.shape == (3,)

@@ -23,7 +23,7 @@ from .anchor_end import AnchorEnd, AnchorEndOutput, cell_positions
 from . import stacked
 from .config import LangUNetConfig
 from .np_anchor_end import VOTE_TOLERANCE  # one tolerance for both runtimes' vote
-from .start_relation import StartRelation
+from .start_relation import StartRelation, table_cards
 
 __all__ = ["LangUNet", "LangUNetConfig", "LangUNetEnsemble", "LangUNetOutput"]
 
@@ -178,6 +178,11 @@ class LangUNet(nn.Module):
         else:
             o, attn, feat, rel, words = self._maps(tokens, token_mask, x, s, f, features=True)
             logits = o[:, :2]
+        return self.with_anchor_end(logits, o, attn, feat, rel, words, token_mask, x, s, f)
+
+    def with_anchor_end(self, logits, o, attn, feat, rel, words, token_mask, x, s, f) -> LangUNetOutput:
+        """The maps decoded and the anchor end read, from what `_maps(..., features=True)` gives (or
+        an ensemble's side-by-side pass, model/stacked.py, gives for each member)."""
         out = self.decode_maps(logits, o, attn, f)
         occupied, positions = cell_positions(self.centres, f, s, self.config.grid_cell)
         named = (words[0], words[1], token_mask, x) if self.config.anchor_named else None
@@ -247,11 +252,18 @@ class LangUNet(nn.Module):
         # the anchor end and the start relation see U1 and U2 as they are: who is named, not only what
         # the U-Net made of it
         named = torch.cat([feat, u1, u2], 1)  # (B, C' + 2, H, W)
-        if self.start_relation is not None:  # a score per card, added to the start logits at its cell
-            occupied, positions = cell_positions(self.centres, f, s, c.grid_cell)
-            r = self.start_relation(states, emb, token_mask, named, x, occupied, positions)
-            o = torch.cat([o[:, :1] + r.scores.view(b, 1, h, w), o[:, 1:]], 1)
+        o = self.add_start_relation(o, named, states, emb, token_mask, x, s, f)
         return (o, attn, named, rel_flat, (states, emb)) if features else (o, attn)
+
+    def add_start_relation(self, o, named, states, emb, token_mask, x, s, f, cards=None) -> torch.Tensor:
+        """o (B, n_out, H, W) with the start relation's score per card added to the start logits at
+        its cell (o itself without the head); `cards`: start_relation.table_cards of the scene, if made."""
+        if self.start_relation is None:
+            return o
+        b, _, h, w = o.shape
+        occupied, positions = cell_positions(self.centres, f, s, self.config.grid_cell)
+        r = self.start_relation(states, emb, token_mask, named, x, occupied, positions, cards=cards)
+        return torch.cat([o[:, :1] + r.scores.view(b, 1, h, w), o[:, 1:]], 1)
 
     _MIRRORS = ((), (-1,), (-2,), (-1, -2))  # as given, mirrored in x, in y, in both
 
@@ -318,12 +330,7 @@ class LangUNetEnsemble(nn.Module):
         if self.config.end_anchor:
             return self._with_anchor_end(tokens, token_mask, x, s, f)
         if not self.training and stacked.supports(self.config):  # all members in one pass of grouped convolutions
-            if self._params is None:  # walking the modules each call cost ~1 ms of a ~10 ms forward
-                self._params = list(self.parameters())
-            key = tuple((p.data_ptr(), p._version) for p in self._params)  # weights changed: stack again
-            if key != self._stacked_key:
-                self._stacked, self._stacked_key = stacked.Stacked(self.members), key
-            logp, o, attn = self._stacked.score_maps(tokens, token_mask, x, s, f)
+            logp, o, attn = self._side_by_side().score_maps(tokens, token_mask, x, s, f)
             return self.members[0].decode_maps(logp, o, attn, f)
         total, first = None, None
         for m in self.members:
@@ -333,6 +340,34 @@ class LangUNetEnsemble(nn.Module):
             first = first or (o, attn)
         return self.members[0].decode_maps(total / len(self.members), first[0], first[1], f)
 
+    def _side_by_side(self) -> stacked.Stacked:
+        """The members' weights stacked, made again when any of them changed."""
+        if self._params is None:  # walking the modules each call cost ~1 ms of a ~10 ms forward
+            self._params = list(self.parameters())
+        key = tuple((p.data_ptr(), p._version) for p in self._params)
+        if key != self._stacked_key:
+            self._stacked, self._stacked_key = stacked.Stacked(self.members), key
+        return self._stacked
+
+    def member_outputs(self, tokens, token_mask, x, s, f, side_by_side: bool = True) -> list[LangUNetOutput]:
+        """Each member's output (eval mode). Side by side (model/stacked.py) where the config allows:
+        the U-Nets and encoders as one grouped pass, then each member's own start relation and anchor
+        end, with the scene's card features made once (3x faster for the card model here, the same
+        numbers); else one member after another."""
+        if not (side_by_side and stacked.supports(self.config, heads=True)):
+            return [m(tokens, token_mask, x, s, f) for m in self.members]
+        o, attn, feat, rel, states, emb = self._side_by_side().features(tokens, token_mask, x, s, f, named=True)
+        cards = None
+        if self.config.start_relation:
+            occupied, positions = cell_positions(self.members[0].centres, f, s, self.config.grid_cell)
+            cards = table_cards(occupied, positions, self.config.grid_cell)
+        outs = []
+        for k, m in enumerate(self.members):
+            o_k = m.add_start_relation(o[:, k], feat[:, k], states[k], emb[k], token_mask, x, s, f, cards)
+            outs.append(m.with_anchor_end(o_k[:, :2], o_k, attn[:, k], feat[:, k], rel[:, k], (states[k], emb[k]),
+                                          token_mask, x, s, f))
+        return outs
+
     def _with_anchor_end(self, tokens, token_mask, x, s, f) -> LangUNetOutput:
         """The mean of the members' log heat maps, and the anchor end most members agree on (a
         vote: the ends are exact, so members that mean the same card and step give the same point),
@@ -340,7 +375,7 @@ class LangUNetEnsemble(nn.Module):
         of theirs."""
         if self.training:
             raise ValueError("an ensemble with the anchor end is evaluated, never trained")
-        outs = [m(tokens, token_mask, x, s, f) for m in self.members]
+        outs = self.member_outputs(tokens, token_mask, x, s, f)
         logp = sum(torch.log_softmax(o.logits.flatten(2), -1).view_as(o.logits) for o in outs) / len(outs)
         first = self.members[0]
         out = first.decode_maps(logp, outs[0].raw, outs[0].attention, f)  # its end offsets decode the mean map

@@ -4,7 +4,8 @@ CPU is the per-call overhead, not the arithmetic).
 
 The same numbers as running the members one after another (tests/test_model.py checks it); the
 instruction encoders run as one too (stacked_encoder.py). Used by `LangUNetEnsemble` for
-configs that set only the fields in _HANDLED (not the card model's heads, nor tta_mirror).
+configs that set only the fields in _HANDLED (not tta_mirror); the card model's start relation and
+anchor end (_HEADS) stay each member's own code, fed by `features`.
 """
 
 from __future__ import annotations
@@ -26,8 +27,17 @@ _HANDLED = {"vocab_size", "n_identities", "grid_width", "grid_height", "grid_cel
             "second_anchor", "anchor_lines"}
 
 
-def supports(c: LangUNetConfig) -> bool:
-    return all(f.name in _HANDLED or getattr(c, f.name) == f.default for f in fields(c))
+# heads the members compute themselves from what `features` gives them (LangUNet.add_start_relation,
+# LangUNet.with_anchor_end): the card model's
+_HEADS = {"end_anchor", "anchor_named", "anchor_context", "anchor_self", "anchor_gate", "anchor_lattice",
+          "start_relation"}
+
+
+def supports(c: LangUNetConfig, heads: bool = False) -> bool:
+    """Whether `score_maps` computes this config (with `heads`: whether `features` gives what the
+    members' own start relation and anchor end need)."""
+    known = _HANDLED | _HEADS if heads else _HANDLED
+    return all(f.name in known or getattr(c, f.name) == f.default for f in fields(c))
 
 
 class Stacked:
@@ -90,15 +100,26 @@ class Stacked:
 
     def score_maps(self, tokens, token_mask, x, s, f):
         """(mean log-probabilities (B, 2, H, W), the first member's raw output and attention)."""
+        o, attn = self.features(tokens, token_mask, x, s, f)[:2]
+        b, n, _, h, w = o.shape
+        logp = torch.log_softmax(o[:, :, :2].flatten(3), -1).mean(1).view(b, 2, h, w)
+        return logp, o[:, 0], attn[:, 0]
+
+    def features(self, tokens, token_mask, x, s, f, named: bool = False) -> tuple:
+        """Each member's raw head output (B, M, n_out, H, W) and attention (B, M, heads, T); with
+        `named`, also what its start relation and anchor end read, as LangUNet._maps gives them:
+        the last feature map with U1 and U2 (B, M, C' + 2, H, W), the relation heads (B, M, R*D),
+        BiLSTM outputs (M, B, T, 2h) and token embeddings (M, B, T, D)."""
         c, n = self.config, len(self.members)
         b, _, h, w = x.shape
         if self.encoder is not None and bool(token_mask.all()):
-            heads, context, attn = self.encoder(tokens, token_mask)  # (B, M, heads, D), (B, M, heads, 2h)
+            heads, context, attn, emb, states = self.encoder(tokens, token_mask)  # (B, M, heads, D), ...
         else:
-            enc = [m.encoder(tokens, token_mask) for m in self.members]
+            enc = [m.encoder(tokens, token_mask, states=True) for m in self.members]
             heads = torch.stack([e[0] for e in enc], 1)  # (B, M, heads, D)
             context = torch.stack([e[1] for e in enc], 1)  # (B, M, heads, 2h)
-            attn = enc[0][2]
+            attn = torch.stack([e[2] for e in enc], 1)  # (B, M, heads, T)
+            emb, states = torch.stack([e[3] for e in enc]), torch.stack([e[4] for e in enc])  # (M, B, T, .)
         u = [torch.einsum("bnhw,bmn->bmhw", x, torch.einsum("bmd,mnd->bmn", heads[:, :, k], wt) + bias)
              for k, (wt, bias) in enumerate(self.select)]  # U1, U2 (, U3): (B, M, H, W) each
         local = [u[0][:, :, None], u[1][:, :, None], s[:, None].expand(b, n, 1, h, w)]
@@ -125,8 +146,10 @@ class Stacked:
             feat = feat.contiguous(memory_format=torch.channels_last)
             feat = F.elu(F.conv2d(feat, *self.head, padding=c.kernel // 2, groups=n))
         o = F.conv2d(feat, *self.out, groups=n).view(b, n, -1, h, w)  # (B, M, n_out, H, W)
-        logp = torch.log_softmax(o[:, :, :2].flatten(3), -1).mean(1).view(b, 2, h, w)
-        return logp, o[:, 0], attn
+        if not named:
+            return o, attn
+        feat = torch.cat([feat.reshape(b, n, -1, h, w), u[0][:, :, None], u[1][:, :, None]], 2)  # (B, M, C' + 2, H, W)
+        return o, attn, feat, rel, states, emb
 
     def _unet(self, v, rel, n):
         """The members' U-Nets as grouped convolutions (the layout of UNet.forward, member-major)."""

@@ -11,6 +11,7 @@ members' own encoders to float rounding (tests/test_model.py); padded batches go
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 
@@ -35,6 +36,7 @@ class StackedEncoder:
             self.w_hh.append(torch.stack([getattr(l, "weight_hh" + name + s).detach().t() for l, s in blocks]))
             self.bias.append(torch.stack([(getattr(l, "bias_ih" + name + s) + getattr(l, "bias_hh" + name + s))
                                           .detach()[None] for l, s in blocks]))
+        self.w_hh_np = [w.numpy() for w in self.w_hh]
         self.score_w = torch.cat([e.score.weight.detach() for e in encs])  # (M*heads, 2h, k)
         self.score_b = torch.cat([e.score.bias.detach() for e in encs])
         self.pad = encs[0].score.padding
@@ -47,22 +49,13 @@ class StackedEncoder:
             xin = torch.cat([x, x]).reshape(2 * m, b * t, -1)  # both directions read the same inputs
             proj = torch.baddbmm(self.bias[layer], xin, self.w_ih[layer]).view(2 * m, b, t, 4 * h)
             proj = torch.cat([proj[:m], proj[m:].flip(2)])  # step s: forward reads t = s, backward t = T-1-s
-            state = x.new_zeros(2 * m, b, h)
-            cell = x.new_zeros(2 * m, b, h)
-            outs = []
-            for s in range(t):
-                gates = torch.baddbmm(proj[:, :, s], state, self.w_hh[layer]).view(2 * m, b, 4, h)
-                sig = torch.sigmoid(gates)  # torch's gate order: input, forget, cell, output
-                cell = sig[:, :, 1] * cell + sig[:, :, 0] * torch.tanh(gates[:, :, 2])
-                state = sig[:, :, 3] * torch.tanh(cell)
-                outs.append(state)
-            seq = torch.stack(outs, 2)  # (2M, B, T, h)
+            seq = torch.from_numpy(recurrence(proj.numpy(), self.w_hh_np[layer]))  # (2M, B, T, h)
             x = torch.cat([seq[:m], seq[m:].flip(2)], -1)  # (M, B, T, 2h): [forward; backward]
         return x
 
     def __call__(self, tokens: torch.Tensor, token_mask: torch.Tensor):
-        """(heads (B, M, heads, D), context (B, M, heads, 2h), the first member's attention (B, heads, T));
-        tokens without padding only."""
+        """(heads (B, M, heads, D), context (B, M, heads, 2h), attention (B, M, heads, T), token
+        embeddings (M, B, T, D), BiLSTM outputs (M, B, T, 2h)); tokens without padding only."""
         b, t = tokens.shape
         n = self.n
         emb = F.embedding(tokens, self.embed).view(b, t, n, -1).permute(2, 0, 1, 3)  # (M, B, T, D)
@@ -72,4 +65,24 @@ class StackedEncoder:
         attn = torch.softmax(energy, -1)  # (B, M, heads, T)
         heads = attn @ emb.transpose(0, 1)  # (B, M, heads, D)
         context = attn @ hs.transpose(0, 1)  # (B, M, heads, 2h)
-        return heads, context, attn[:, 0]
+        return heads, context, attn, emb, hs
+
+
+def recurrence(proj: np.ndarray, w_hh: np.ndarray) -> np.ndarray:
+    """The LSTM steps of every block at once: proj (N, B, T, 4h) the input projections with both
+    biases, in step order; w_hh (N, h, 4h) -> hidden states (N, B, T, h). In numpy because at batch
+    1 each step is a dozen ops on a few hundred numbers, so the per-op cost is the time: about 1 us
+    in numpy against 5-10 us in torch here (the BiLSTMs: 4.8 -> 2.5 ms of a 13 ms Blocks forward)."""
+    n, b, t, four_h = proj.shape
+    h = four_h // 4
+    state = np.zeros((n, b, h), np.float32)
+    cell = np.zeros((n, b, h), np.float32)
+    out = np.empty((n, b, t, h), np.float32)
+    with np.errstate(over="ignore"):  # exp(-x) of a large negative gate is inf, and its sigmoid exactly 0
+        for s in range(t):
+            gates = proj[:, :, s] + state @ w_hh  # (N, B, 4h); torch's gate order: input, forget, cell, output
+            sig = 1.0 / (1.0 + np.exp(-gates))
+            cell = sig[..., h:2 * h] * cell + sig[..., :h] * np.tanh(gates[..., 2 * h:3 * h])
+            state = sig[..., 3 * h:] * np.tanh(cell)
+            out[:, :, s] = state
+    return out

@@ -72,6 +72,27 @@ class StartRelationOutput(NamedTuple):
     attention: torch.Tensor  # (B, 1 + QUERY_HEADS, T) the head's token attention (reference, queries)
 
 
+class TableCards(NamedTuple):
+    """The cards of a scene as the head compares them: facts of the layout, the same for every member."""
+    order: torch.Tensor  # (B, N) long: the cells holding cards first, in cell order
+    valid: torch.Tensor  # (B, N) bool: that cell holds a card
+    relative: torch.Tensor  # (B, N, N, N_RELATIVE) layout_features
+    layout: torch.Tensor  # (B, N, N_LAYOUT)
+
+
+@torch.no_grad()  # the features are facts of the layout: no gradient through them
+def table_cards(occupied: torch.Tensor, positions: torch.Tensor, cell: float) -> TableCards:
+    """occupied (B, H, W) bool, positions (B, 2, H, W) board -> the cards and their features."""
+    b = occupied.shape[0]
+    occ = occupied.flatten(1)  # (B, HW)
+    n = max(1, int(occ.sum(1).max()))
+    order = torch.argsort((~occ).to(torch.uint8), dim=1, stable=True)[:, :n]  # (B, N) card cells first, in cell order
+    valid = occ.gather(1, order)  # (B, N)
+    pos = positions.flatten(2).gather(2, order[:, None, :].expand(b, 2, n)).transpose(1, 2)  # (B, N, 2) board
+    relative, layout = layout_features(pos, valid, cell)  # (B, N, N, R), (B, N, L)
+    return TableCards(order, valid, relative, layout)
+
+
 class StartRelation(nn.Module):
     def __init__(self, feat_channels: int, lstm_features: int, embed_dim: int, n_identities: int, cell: float):
         super().__init__()
@@ -91,10 +112,12 @@ class StartRelation(nn.Module):
         nn.init.zeros_(self.count_rank.bias)
 
     def forward(self, lstm: torch.Tensor, emb: torch.Tensor, token_mask: torch.Tensor, feat: torch.Tensor,
-                x: torch.Tensor, occupied: torch.Tensor, positions: torch.Tensor) -> StartRelationOutput:
+                x: torch.Tensor, occupied: torch.Tensor, positions: torch.Tensor,
+                cards: TableCards | None = None) -> StartRelationOutput:
         """lstm (B, T, 2h) BiLSTM outputs, emb (B, T, D) token embeddings, token_mask (B, T) bool,
         feat (B, C, H, W) the last feature map, X (B, N_o, H, W), occupied (B, H, W) bool,
-        positions (B, 2, H, W) board xy of the card in each cell."""
+        positions (B, 2, H, W) board xy of the card in each cell; `cards`, table_cards() of those
+        two when the caller has it (an ensemble's members share one)."""
         b = lstm.shape[0]
         energy = self.attend(lstm.transpose(1, 2)).masked_fill(~token_mask[:, None, :], float("-inf"))
         attn = torch.softmax(energy, -1)  # (B, 1 + Q, T)
@@ -103,14 +126,8 @@ class StartRelation(nn.Module):
                        torch.einsum("bqt,btd->bqd", attn[:, 1:], emb).reshape(b, -1)], 1)  # (B, Q * D) the words
         cell_logits = self.anchor(feat).flatten(1) + torch.einsum("bnp,bn->bp", x.flatten(2), self.select(e_ref))  # (B, HW)
 
-        occ = occupied.flatten(1)  # (B, HW)
-        n = max(1, int(occ.sum(1).max()))
-        order = torch.argsort((~occ).to(torch.uint8), dim=1, stable=True)[:, :n]  # (B, N) card cells first, in cell order
-        valid = occ.gather(1, order)  # (B, N)
-        pos = positions.flatten(2).gather(2, order[:, None, :].expand(b, 2, n)).transpose(1, 2)  # (B, N, 2) board
+        order, valid, relative, layout = cards if cards is not None else table_cards(occupied, positions, self.cell)
         ref = torch.softmax(cell_logits.gather(1, order).masked_fill(~valid, -1e30), -1)  # (B, N)
-        with torch.no_grad():
-            relative, layout = layout_features(pos, valid, self.cell)  # (B, N, N, R), (B, N, L)
         feats = torch.cat([torch.einsum("bjkr,bk->bjr", relative, ref), layout], -1)  # (B, N, F)
         hidden = nn.functional.elu(self.query(q))  # (B, QUERY_HIDDEN)
         counted = self.count_side(hidden)[:, :, None] * self.count_rank(hidden)[:, None, :]  # (B, 4, COUNT_BINS)
