@@ -44,11 +44,14 @@ _NOISE_UNIT = 32.0
 
 
 @lru_cache(maxsize=4)
-def _scaled_noise(height: int, width: int, sigma: float) -> tuple[np.ndarray, np.ndarray]:
-    """The noise bank scaled to one camera's sigma (cached: a camera keeps its sigma)."""
+def _scaled_noise(height: int, width: int, sigma: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The noise bank scaled to one camera's sigma (cached: a camera keeps its sigma): (positive,
+    negative) parts, then both turned by 180 degrees, stored as they are read (OpenCV copies an
+    array with negative strides first: 9 ms an operation at 720p, against 0.4 ms)."""
     pos, neg = _noise_bank(height, width)
     k = sigma / _NOISE_UNIT
-    out = cv2.convertScaleAbs(pos, alpha=k), cv2.convertScaleAbs(neg, alpha=k)
+    pos, neg = cv2.convertScaleAbs(pos, alpha=k), cv2.convertScaleAbs(neg, alpha=k)
+    out = pos, neg, np.ascontiguousarray(pos[::-1, ::-1]), np.ascontiguousarray(neg[::-1, ::-1])
     for a in out:
         a.setflags(write=False)
     return out
@@ -59,13 +62,13 @@ def apply_sensor(frame: np.ndarray, camera: CameraModel, seed: int) -> np.ndarra
         frame = cv2.GaussianBlur(frame, (0, 0), camera.blur_sigma_px)
     if camera.noise_sigma > 0:
         h, w = frame.shape[:2]
-        pos, neg = _scaled_noise(h, w, round(camera.noise_sigma, 3))
+        pos, neg, pos_turned, neg_turned = _scaled_noise(h, w, round(camera.noise_sigma, 3))
         rng = np.random.default_rng([seed, 0x9015E])
         dx, dy = (int(v) for v in rng.integers(0, NOISE_PAD + 1, 2))
-        pos, neg = pos[dy : dy + h, dx : dx + w], neg[dy : dy + h, dx : dx + w]
-        if rng.random() < 0.5:  # twice as many noise fields from the same bank
-            pos, neg = pos[::-1, ::-1], neg[::-1, ::-1]
-        frame = cv2.subtract(cv2.add(frame, pos), neg)
+        if rng.random() < 0.5:  # twice as many noise fields from the same bank: the crop turned round
+            # (the crop [dy:dy+h, dx:dx+w] turned is the turned bank's [PAD-dy:PAD-dy+h, PAD-dx:PAD-dx+w])
+            pos, neg, dy, dx = pos_turned, neg_turned, NOISE_PAD - dy, NOISE_PAD - dx
+        frame = cv2.subtract(cv2.add(frame, pos[dy : dy + h, dx : dx + w]), neg[dy : dy + h, dx : dx + w])
     if camera.jpeg_quality:
         ok, buf = cv2.imencode(".jpg", frame, [cv2.IMWRITE_JPEG_QUALITY, int(camera.jpeg_quality)])
         frame = cv2.imdecode(buf, cv2.IMREAD_COLOR)
