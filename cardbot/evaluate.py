@@ -114,11 +114,12 @@ def ta_by_group(model: LangUNet, vocab: Vocabulary, examples: Sequence[Example],
     return by_start, by_end
 
 
-def ta_by_tag(model: LangUNet, vocab: Vocabulary, examples: Sequence[Example], tags: Sequence[Sequence[str]],
-              tolerance: float = TOLERANCE, repair: bool = True) -> dict[str, dict]:
-    """TA of the lines carrying each tag (a line has several, e.g. the phrasings it was made of):
+def ta_by_tag(lines: tuple[Sequence[bool], Sequence[bool], Sequence[bool]],
+              tags: Sequence[Sequence[str]]) -> dict[str, dict]:
+    """TA of the lines carrying each tag (a line has several, e.g. the phrasings it was made of),
+    from score_lines' per-line results (start right, end right, has an end):
     {tag: {"n", "start_ta", "n_end", "end_ta" (None without ends)}}."""
-    ok_start, ok_end, has_end = correct_lines(model, vocab, examples, tolerance, repair)
+    ok_start, ok_end, has_end = lines
     counts: dict[str, list[int]] = {}
     for k, line_tags in enumerate(tags):
         for tag in dict.fromkeys(line_tags):  # a tag twice in one line counts once

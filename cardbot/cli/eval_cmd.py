@@ -84,12 +84,11 @@ def scenes(
             err.print(f"skipped {skipped} refusal line(s): they have no start or end to score")
         return examples
 
-    def phrasings(loaded, examples) -> dict:
+    def phrasings(lines) -> dict:
         from ..data.cards_text import CATALOGUE
         from ..evaluate import ta_by_tag
 
-        rows = ta_by_tag(loaded.model, loaded.vocab, examples, [r.extra["template"] for r in scored],
-                         repair=not no_repair)
+        rows = ta_by_tag(lines, [r.extra["template"] for r in scored])
         return {pid: {**row, "heldout": CATALOGUE.get(pid, False)} for pid, row in
                 sorted(rows.items(), key=lambda kv: (_worst_first(kv[1]), kv[0]))}
 
@@ -106,7 +105,7 @@ def _worst_first(row: dict) -> tuple:
 def _score(path: Path, examples_of, file: Path, as_json: bool, no_repair: bool, more=None,
            against: Optional[Path] = None) -> None:
     """Load the checkpoint, make its examples (examples_of(loaded)), score and print them; more:
-    (key, f(loaded, examples) -> {name: row}) adds a breakdown (JSON key, else a table after);
+    (key, f(per-line results of score_lines) -> {name: row}) adds a breakdown (JSON key, else a table after);
     against: a second checkpoint scored on the same lines, compared pair by pair (JSON key "against")."""
     import torch
 
@@ -118,7 +117,7 @@ def _score(path: Path, examples_of, file: Path, as_json: bool, no_repair: bool, 
     other = load_model(against) if against is not None else None  # a bad second file fails before any scoring
     examples = examples_of(loaded)
     metrics, unknown, lines = score_lines(loaded.model, loaded.vocab, examples, repair=not no_repair)
-    extra = {more[0]: more[1](loaded, examples)} if more is not None else {}
+    extra = {more[0]: more[1](lines)} if more is not None else {}  # from the same pass: no second prediction
     if other is not None:
         extra["against"] = _compare(examples, lines, other, examples_of(other), against, no_repair)
     show_metrics(metrics, unknown, as_json, f"{file.name}: {metrics['n']} instructions ({path.name})",
