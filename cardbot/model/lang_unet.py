@@ -352,7 +352,7 @@ class LangUNetEnsemble(nn.Module):
     def member_outputs(self, tokens, token_mask, x, s, f, side_by_side: bool = True) -> list[LangUNetOutput]:
         """Each member's output (eval mode). Side by side (model/stacked.py) where the config allows:
         the U-Nets and encoders as one grouped pass, then each member's own start relation and anchor
-        end, with the scene's card features made once (3x faster for the card model here, the same
+        end, with the scene's card features made once (33 -> 22 ms a card-model forward here, the same
         numbers); else one member after another."""
         if not (side_by_side and stacked.supports(self.config, heads=True)):
             return [m(tokens, token_mask, x, s, f) for m in self.members]
