@@ -71,7 +71,7 @@ class StackedEncoder:
 def recurrence(proj: np.ndarray, w_hh: np.ndarray) -> np.ndarray:
     """The LSTM steps of every block at once: proj (N, B, T, 4h) the input projections with both
     biases, in step order; w_hh (N, h, 4h) -> hidden states (N, B, T, h). In numpy because at batch
-    1 each step is a dozen ops on a few hundred numbers, so the per-op cost is the time: about 1 us
+    1 each step is a dozen ops on a few hundred numbers, so the per-op cost is the time: 1-2 us
     in numpy against 5-10 us in torch here (the BiLSTMs: 4.8 -> 3.6 ms of a 13 ms Blocks forward)."""
     n, b, t, four_h = proj.shape
     h = four_h // 4
