@@ -28,15 +28,15 @@ class StackedEncoder:
         lstm0 = encs[0].lstm
         self.h, self.layers = lstm0.hidden_size, lstm0.num_layers
         self.embed = torch.cat([e.embed.weight.detach() for e in encs], 1)  # (V, M*D)
-        self.w_ih, self.w_hh, self.bias = [], [], []  # per layer: (2M, in, 4h), (2M, h, 4h), (2M, 1, 4h)
+        self.w_ih, self.w_hh, self.bias = [], [], []  # per layer: (2M, in, 4h), (2M, h, 4h) numpy, (2M, 1, 4h)
         for layer in range(self.layers):
             blocks = [(e.lstm, sfx) for sfx in ("", "_reverse") for e in encs]  # forward members, then backward
             name = f"_l{layer}"
             self.w_ih.append(torch.stack([getattr(l, "weight_ih" + name + s).detach().t() for l, s in blocks]))
-            self.w_hh.append(torch.stack([getattr(l, "weight_hh" + name + s).detach().t() for l, s in blocks]))
+            self.w_hh.append(torch.stack([getattr(l, "weight_hh" + name + s).detach().t() for l, s in blocks])
+                             .numpy())  # the steps run in numpy (recurrence)
             self.bias.append(torch.stack([(getattr(l, "bias_ih" + name + s) + getattr(l, "bias_hh" + name + s))
                                           .detach()[None] for l, s in blocks]))
-        self.w_hh_np = [w.numpy() for w in self.w_hh]
         self.score_w = torch.cat([e.score.weight.detach() for e in encs])  # (M*heads, 2h, k)
         self.score_b = torch.cat([e.score.bias.detach() for e in encs])
         self.pad = encs[0].score.padding
@@ -49,7 +49,7 @@ class StackedEncoder:
             xin = torch.cat([x, x]).reshape(2 * m, b * t, -1)  # both directions read the same inputs
             proj = torch.baddbmm(self.bias[layer], xin, self.w_ih[layer]).view(2 * m, b, t, 4 * h)
             proj = torch.cat([proj[:m], proj[m:].flip(2)])  # step s: forward reads t = s, backward t = T-1-s
-            seq = torch.from_numpy(recurrence(proj.numpy(), self.w_hh_np[layer]))  # (2M, B, T, h)
+            seq = torch.from_numpy(recurrence(proj.numpy(), self.w_hh[layer]))  # (2M, B, T, h)
             x = torch.cat([seq[:m], seq[m:].flip(2)], -1)  # (M, B, T, 2h): [forward; backward]
         return x
 
